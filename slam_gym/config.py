@@ -1,0 +1,146 @@
+"""From ``gym.make`` keywords to one validated, frozen configuration per component.
+
+``make_configs(**kwargs)`` splits the keywords of ``ScoutSLAM-v0`` among the world, robot,
+feature sensor, ring camera, SLAM and environment configurations; an unknown keyword raises
+``ValueError`` listing every allowed one, and each component rejects its own bad values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from slam_gym import validation as check
+from slam_gym.robot import RobotConfig
+from slam_gym.sensors.feature_sensor import FeatureSensorConfig
+from slam_gym.sensors.ring_camera import RingCameraConfig
+from slam_gym.world import WorldConfig
+
+SLAM_MODES = ("ekf", "appearance", "odometry", None)
+ASSOCIATIONS = ("jcbb", "nn", "known")
+ESTIMATORS = ("batch", "iekf", "spring")
+OBSERVATION_KEYS = ("image", "odometry", "pose_estimate", "pose_uncertainty", "features", "features_mask")
+RENDER_MODES = (None, "rgb_array", "human")
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Which SLAM runs inside ``step()`` and its main settings (SPEC 5).
+
+    slam: "ekf" (feature CML, first paper), "appearance" (ring-camera place recognition and a
+        pose graph, second paper), "odometry" (dead reckoning from the encoders) or None (no
+        estimator: the pose estimate is the ground truth, an oracle for RL baselines).
+    association: "jcbb", "nn" or "known" (simulator identities, the first paper's baseline).
+    memory_limit: most features the map may hold (None: unlimited).
+    freshness_probability: chance a new feature gets a decaying freshness function.
+    estimator: pose-graph estimator of the appearance mode: "batch", "iekf" or "spring".
+    """
+
+    slam: str | None = "ekf"
+    association: str = "jcbb"
+    memory_limit: int | None = None
+    freshness_probability: float = 0.5
+    estimator: str = "batch"
+
+    def __post_init__(self) -> None:
+        check.choice("slam", self.slam, SLAM_MODES)
+        check.choice("association", self.association, ASSOCIATIONS)
+        check.optional_integer("memory_limit", self.memory_limit, 1)
+        check.number("freshness_probability", self.freshness_probability, 0.0, 1.0)
+        check.choice("estimator", self.estimator, ESTIMATORS)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Observation, reward, episode and rendering settings of ``ScoutSLAM-v0``.
+
+    observation_keys: which entries the Dict observation holds (any of ``OBSERVATION_KEYS``).
+    flatten_observation: give one float32 vector of those keys instead (MLP policies; the image,
+        if kept, is scaled to [0, 1]).
+    reward_exploration: reward per square metre of newly seen floor; reward_collision: penalty
+        per step in contact with a wall; reward_map_error: penalty per metre of map-error growth.
+    max_episode_steps: truncation inside the env (None: only the registered TimeLimit, 1000).
+    report_timing: add wall-clock ``slam_ms`` and ``step_ms`` to info (not deterministic).
+    """
+
+    observation_keys: tuple[str, ...] = OBSERVATION_KEYS
+    flatten_observation: bool = False
+    reward_exploration: float = 1.0
+    reward_collision: float = 0.1
+    reward_map_error: float = 1.0
+    max_episode_steps: int | None = None
+    render_mode: str | None = None
+    report_timing: bool = False
+
+    def __post_init__(self) -> None:
+        keys = self.observation_keys
+        if isinstance(keys, str) or not isinstance(keys, (tuple, list)) or not keys:
+            raise ValueError(f"observation_keys={keys!r} must be a non-empty sequence of {OBSERVATION_KEYS}")
+        for key in keys:
+            check.choice("observation_keys entry", key, OBSERVATION_KEYS)
+        if len(set(keys)) != len(keys):
+            raise ValueError(f"observation_keys={keys!r} repeats a key")
+        object.__setattr__(self, "observation_keys", tuple(keys))
+        check.flag("flatten_observation", self.flatten_observation)
+        check.number("reward_exploration", self.reward_exploration)
+        check.number("reward_collision", self.reward_collision)
+        check.number("reward_map_error", self.reward_map_error)
+        check.optional_integer("max_episode_steps", self.max_episode_steps, 1)
+        check.choice("render_mode", self.render_mode, RENDER_MODES)
+        check.flag("report_timing", self.report_timing)
+
+
+@dataclass(frozen=True)
+class Configs:
+    world: WorldConfig
+    robot: RobotConfig
+    sensor: FeatureSensorConfig
+    camera: RingCameraConfig
+    slam: SlamConfig
+    env: EnvConfig
+
+
+# gym.make keyword -> (component, field). Names follow SPEC 2 where it names them.
+_KEYWORDS = {
+    "sensor_range": ("sensor", "max_range"),
+    "camera_shape": ("camera", "shape"),
+}
+_COMPONENTS = {
+    "world": WorldConfig,
+    "robot": RobotConfig,
+    "sensor": FeatureSensorConfig,
+    "camera": RingCameraConfig,
+    "slam": SlamConfig,
+    "env": EnvConfig,
+}
+_CAMERA_FIELDS = ("camera_height", "wall_height", "elevation_min_deg", "elevation_max_deg")
+_ROBOT_FIELDS = ("encoder_noise_deg_s", "max_wheel_speed", "dt", "substeps")
+_SENSOR_FIELDS = (
+    "fov_deg",
+    "sigma_range",
+    "sigma_bearing_deg",
+    "detection_probability",
+    "clutter_rate",
+    "feature_distinctiveness",
+    "max_detections",
+)
+for _name in _ROBOT_FIELDS:
+    _KEYWORDS[_name] = ("robot", _name)
+for _name in _SENSOR_FIELDS:
+    _KEYWORDS[_name] = ("sensor", _name)
+for _name in _CAMERA_FIELDS:
+    _KEYWORDS[_name] = ("camera", _name)
+for _component in ("world", "slam", "env"):
+    for _field in fields(_COMPONENTS[_component]):
+        _KEYWORDS[_field.name] = (_component, _field.name)
+
+KEYWORDS = tuple(sorted(_KEYWORDS))
+
+
+def make_configs(**kwargs) -> Configs:
+    """Validated component configurations from ``ScoutSLAM-v0`` keyword arguments."""
+    check.unknown_keys("ScoutSLAM-v0 keyword", kwargs, _KEYWORDS)
+    grouped: dict[str, dict] = {name: {} for name in _COMPONENTS}
+    for key, value in kwargs.items():
+        component, field_name = _KEYWORDS[key]
+        grouped[component][field_name] = value
+    return Configs(**{name: cls(**grouped[name]) for name, cls in _COMPONENTS.items()})

@@ -1,0 +1,96 @@
+r"""Differential-drive wheel odometry: exact-arc increments, their covariance, pose compounding.
+
+Pure math (arrays in, arrays out). The encoder model is the second paper's (sec. VI-A): each
+wheel's rotation-rate reading carries white noise of standard deviation ``sigma`` (rad/s; the
+paper sweeps 10..120 deg/s), held over one control step of ``dt`` seconds, so each wheel's
+integrated rotation has error :math:`\mathcal N(0, (\sigma\,dt)^2)`, independent between wheels
+and steps.
+
+With wheel radius :math:`r`, wheel base :math:`b` and rotations :math:`\phi_l, \phi_r`:
+
+.. math::
+    d = r(\phi_l + \phi_r)/2, \quad \delta = r(\phi_r - \phi_l)/b, \\
+    u = [\,d\,\sin\delta/\delta,\; d\,(1-\cos\delta)/\delta,\; \delta\,]
+
+is the exact arc increment in the frame of the previous pose (constant wheel speeds over the
+step). Its covariance :math:`Q = J\,\mathrm{diag}(\sigma_\phi^2, \sigma_\phi^2)\,J^T` follows from the
+same model (:math:`J = \partial u / \partial(\phi_l, \phi_r)`), so the SLAM is handed exactly the
+noise the simulator injects, linearised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SMALL = 1e-4
+
+
+def _arc_terms(delta: float) -> tuple[float, float, float, float]:
+    """sin(t)/t, (1-cos t)/t and their derivatives, with series near t = 0."""
+    if abs(delta) < _SMALL:
+        t2 = delta * delta
+        return 1.0 - t2 / 6.0, delta / 2.0 - delta * t2 / 24.0, -delta / 3.0, 0.5 - t2 / 8.0
+    s, c = np.sin(delta), np.cos(delta)
+    g1, g2 = s / delta, (1.0 - c) / delta
+    return g1, g2, (delta * c - s) / delta**2, (delta * s - (1.0 - c)) / delta**2
+
+
+def wheel_increment(
+    dphi_left: float, dphi_right: float, wheel_radius: float, wheel_base: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Increment ``u = [dx, dy, dtheta]`` (previous-pose frame) and ``J = du/d(phi_l, phi_r)``."""
+    d = wheel_radius * 0.5 * (dphi_left + dphi_right)
+    delta = wheel_radius * (dphi_right - dphi_left) / wheel_base
+    g1, g2, dg1, dg2 = _arc_terms(delta)
+    u = np.array([d * g1, d * g2, delta])
+    dd = np.array([0.5 * wheel_radius, 0.5 * wheel_radius])  # d(d)/d(phi_l, phi_r)
+    ddelta = np.array([-wheel_radius / wheel_base, wheel_radius / wheel_base])
+    jac = np.stack([dd * g1 + d * dg1 * ddelta, dd * g2 + d * dg2 * ddelta, ddelta])
+    return u, jac
+
+
+def increment_covariance(jac: np.ndarray, sigma_phi: float) -> np.ndarray:
+    """Q = J diag(sigma_phi^2, sigma_phi^2) J^T for independent wheel rotation errors."""
+    return (sigma_phi**2) * (jac @ jac.T)
+
+
+def compose(pose: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """pose (+) u: apply an increment given in the pose's frame; heading wrapped to [-pi, pi)."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return np.array(
+        [pose[0] + c * u[0] - s * u[1], pose[1] + s * u[0] + c * u[1], wrap_angle(pose[2] + u[2])]
+    )
+
+
+def compose_jacobians(pose: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of ``compose`` with respect to the pose and to the increment."""
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    f_pose = np.array([[1.0, 0.0, -s * u[0] - c * u[1]], [0.0, 1.0, c * u[0] - s * u[1]], [0.0, 0.0, 1.0]])
+    f_u = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return f_pose, f_u
+
+
+def relative_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The increment u with a (+) u = b."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
+
+
+def wrap_angle(angle):
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+class DeadReckoning:
+    """Pose estimate by compounding odometry increments, with first-order covariance."""
+
+    def __init__(self, pose: np.ndarray, covariance: np.ndarray | None = None):
+        self.pose = np.asarray(pose, dtype=float).copy()
+        self.covariance = np.zeros((3, 3)) if covariance is None else np.asarray(covariance, float).copy()
+
+    def predict(self, u: np.ndarray, q: np.ndarray) -> None:
+        f_pose, f_u = compose_jacobians(self.pose, u)
+        self.pose = compose(self.pose, u)
+        self.covariance = f_pose @ self.covariance @ f_pose.T + f_u @ q @ f_u.T
+        self.covariance = 0.5 * (self.covariance + self.covariance.T)

@@ -1,0 +1,175 @@
+"""The Scout: an 11 cm x 4 cm differential-drive cylinder with noisy wheel encoders.
+
+The Minnesota Scout (second paper, Fig. 1) is a cylinder 11 cm long and 4 cm in diameter rolling
+on two wheels of 2 cm radius at its ends, so it drives perpendicular to its long axis. Here it is
+a dynamic pymunk box (4 cm along the heading, 11 cm across) that collides with the walls. The
+wheel motors are speed-controlled: each physics substep sets the body's velocity to the exact arc
+the commanded wheel speeds give, and pymunk's solver stops it at walls. The wheels keep turning
+when the body is blocked, so the encoders (which count wheel rotation) then disagree with the
+true motion, as real odometry does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from slam_gym import validation as check
+from slam_gym.odometry import increment_covariance, wheel_increment
+
+ROBOT_COLLISION_TYPE = 1
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Scout geometry, motors and encoders.
+
+    encoder_noise_deg_s: standard deviation of each wheel's rate reading (deg/s), as the second
+        paper's sweep (10..120 deg/s).
+    max_wheel_speed: wheel rate (rad/s) that the action value 1.0 commands (0.02 m wheels:
+        12.5 rad/s is 0.25 m/s).
+    dt: seconds of simulated time per environment step; substeps: pymunk steps per env step.
+    """
+
+    length: float = 0.11
+    diameter: float = 0.04
+    wheel_radius: float = 0.02
+    wheel_base: float = 0.10
+    mass: float = 0.2
+    max_wheel_speed: float = 12.5
+    encoder_noise_deg_s: float = 30.0
+    dt: float = 0.1
+    substeps: int = 4
+
+    def __post_init__(self) -> None:
+        check.number("length", self.length, 0.0, 2.0, low_open=True)
+        check.number("diameter", self.diameter, 0.0, 2.0, low_open=True)
+        check.number("wheel_radius", self.wheel_radius, 0.0, 1.0, low_open=True)
+        check.number("wheel_base", self.wheel_base, 0.0, 2.0, low_open=True)
+        check.number("mass", self.mass, 0.0, 100.0, low_open=True)
+        check.number("max_wheel_speed", self.max_wheel_speed, 0.0, 200.0, low_open=True)
+        check.number("encoder_noise_deg_s", self.encoder_noise_deg_s, 0.0, 1000.0)
+        check.number("dt", self.dt, 0.0, 1.0, low_open=True)
+        check.integer("substeps", self.substeps, 1, 100)
+
+    @property
+    def radius(self) -> float:
+        """Circumscribed radius of the footprint: the clearance the robot needs to turn."""
+        return math.hypot(self.diameter / 2, self.length / 2)
+
+    @property
+    def sigma_phi(self) -> float:
+        """Standard deviation (rad) of one wheel's integrated rotation over one step."""
+        return math.radians(self.encoder_noise_deg_s) * self.dt
+
+
+@dataclass(frozen=True)
+class StepMotion:
+    """What one env step did: encoder-derived increment and covariance, collisions."""
+
+    odometry: np.ndarray  # [dx, dy, dtheta] from the noisy encoders, previous-pose frame
+    covariance: np.ndarray  # 3x3, the same model's linearised covariance
+    encoder: np.ndarray  # measured wheel rotations [left, right] (rad)
+    true_wheel: np.ndarray  # commanded (true) wheel rotations [left, right] (rad)
+    collided: bool
+
+
+class Robot:
+    """The Scout body in a pymunk space, driven by wheel-speed actions."""
+
+    def __init__(self, config: RobotConfig, space: pymunk.Space, pose: tuple[float, float, float]):
+        self.config = config
+        self.space = space
+        half_x, half_y = config.diameter / 2, config.length / 2
+        moment = pymunk.moment_for_box(config.mass, (config.diameter, config.length))
+        self.body = pymunk.Body(config.mass, moment)
+        self.shape = pymunk.Poly.create_box(self.body, (2 * half_x, 2 * half_y))
+        self.shape.friction = 0.6
+        self.shape.collision_type = ROBOT_COLLISION_TYPE
+        from slam_gym.world import ROBOT_CATEGORY
+
+        self.shape.filter = pymunk.ShapeFilter(categories=ROBOT_CATEGORY)
+        space.add(self.body, self.shape)
+        self.set_pose(*pose)
+
+    @property
+    def pose(self) -> np.ndarray:
+        x, y = self.body.position
+        return np.array([x, y, (self.body.angle + math.pi) % (2 * math.pi) - math.pi])
+
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        self.body.position = (x, y)
+        self.body.angle = theta
+        self.body.velocity = (0.0, 0.0)
+        self.body.angular_velocity = 0.0
+        self.space.reindex_shapes_for_body(self.body)
+
+    def step(self, action: np.ndarray, rng: np.random.Generator) -> StepMotion:
+        """Drive one control step with normalised wheel speeds ``action`` in [-1, 1]^2."""
+        cfg = self.config
+        rates = np.asarray(action, dtype=float) * cfg.max_wheel_speed  # [left, right] rad/s
+        v = cfg.wheel_radius * 0.5 * (rates[0] + rates[1])
+        omega = cfg.wheel_radius * (rates[1] - rates[0]) / cfg.wheel_base
+        h = cfg.dt / cfg.substeps
+        half = 0.5 * omega * h
+        chord_speed = v * (math.sin(half) / half if abs(half) > 1e-9 else 1.0)
+        collided = False
+        contacts = _contacts(self.body)  # from the last substep, which may be last env step's
+        for _ in range(cfg.substeps):
+            heading = self.body.angle + half  # chord direction of this substep's arc
+            vel = np.array([chord_speed * math.cos(heading), chord_speed * math.sin(heading)])
+            vel, w = _slide(vel, omega, np.array(self.body.position), contacts)
+            self.body.velocity = (float(vel[0]), float(vel[1]))
+            self.body.angular_velocity = w
+            self.space.step(h)
+            contacts = _contacts(self.body)
+            collided = collided or bool(contacts)
+        self.body.velocity = (0.0, 0.0)
+        self.body.angular_velocity = 0.0
+        true_wheel = rates * cfg.dt
+        encoder = true_wheel + rng.normal(0.0, cfg.sigma_phi, 2)
+        u, jac = wheel_increment(encoder[0], encoder[1], cfg.wheel_radius, cfg.wheel_base)
+        q = increment_covariance(jac, cfg.sigma_phi)
+        # Keep Q invertible when the noise is zero or the wheels stand still.
+        q = q + np.diag([1e-12, 1e-12, 1e-12])
+        return StepMotion(u, q, encoder, true_wheel, collided)
+
+
+def _contacts(body: pymunk.Body) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Contact points and normals (pointing from the robot into the wall) on ``body`` now."""
+    found: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def collect(arbiter: pymunk.Arbiter) -> None:
+        points = arbiter.contact_point_set
+        sign = 1.0 if arbiter.shapes[0].body is body else -1.0
+        normal = sign * np.array(points.normal)
+        for point in points.points:
+            found.append((np.array(point.point_a), normal))
+
+    body.each_arbiter(collect)
+    return found
+
+
+def _slide(
+    vel: np.ndarray, omega: float, centre: np.ndarray, contacts: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, float]:
+    """Remove the commanded motion that drives a contact point into its wall.
+
+    The velocity is set before ``space.step`` so that free motion is the exact commanded arc
+    (Chipmunk integrates positions before it solves contacts); the solver's own correction would
+    be overwritten, so contacts found on the previous substep are honoured here instead, and the
+    solver's positional bias pushes out any residual overlap. The robot slides along walls.
+    """
+    for point, normal in contacts:
+        if float(vel @ normal) > 0.0:
+            vel = vel - float(vel @ normal) * normal
+    for point, normal in contacts:
+        r = point - centre
+        spin = omega * np.array([-r[1], r[0]])
+        if float((vel + spin) @ normal) > 1e-9:
+            omega = 0.0
+            break
+    return vel, omega

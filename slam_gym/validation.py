@@ -1,0 +1,65 @@
+"""Checks shared by every component configuration.
+
+Each component (world, robot, sensors, slam, environment) has one frozen dataclass whose
+``__post_init__`` calls these helpers, so a bad setting fails at construction with a
+``ValueError`` that names the setting and what is allowed, never later inside numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Integral, Real
+from typing import Any, Iterable
+
+
+def choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
+    allowed = tuple(allowed)
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not allowed; choose one of {allowed!r}")
+    return value
+
+
+def number(
+    name: str,
+    value: Any,
+    low: float = -math.inf,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
+    """A finite real in [low, high] (or open at either end); booleans are rejected."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} must be a finite number")
+    bad_low = value <= low if low_open else value < low
+    bad_high = value >= high if high_open else value > high
+    if bad_low or bad_high:
+        lo = "(" if low_open else "["
+        hi = ")" if high_open else "]"
+        raise ValueError(f"{name}={value!r} must lie in {lo}{low}, {high}{hi}")
+    return float(value)
+
+
+def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, Integral):
+        raise ValueError(f"{name}={value!r} must be an integer")
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ValueError(f"{name}={value!r} must lie in [{low}, {high}]")
+    return int(value)
+
+
+def optional_integer(name: str, value: Any, low: int | None = None) -> int | None:
+    return None if value is None else integer(name, value, low)
+
+
+def flag(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{name}={value!r} must be True or False")
+    return value
+
+
+def unknown_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> None:
+    allowed = sorted(allowed)
+    bad = sorted(set(given) - set(allowed))
+    if bad:
+        raise ValueError(f"unknown {kind} {', '.join(map(repr, bad))}; allowed: {', '.join(allowed)}")
