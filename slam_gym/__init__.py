@@ -10,12 +10,13 @@ from gymnasium.envs.registration import register, registry
 __version__ = "0.1.0"
 
 ENV_ID = "ScoutSLAM-v0"
+DEFAULT_MAX_EPISODE_STEPS = 1000
 
 if ENV_ID not in registry:
     register(
         id=ENV_ID,
         entry_point="slam_gym.envs.scout_slam:ScoutSLAMEnv",
-        max_episode_steps=None,
+        max_episode_steps=DEFAULT_MAX_EPISODE_STEPS,
     )
 
 __all__ = ["ENV_ID", "__version__"]

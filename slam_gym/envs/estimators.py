@@ -58,6 +58,9 @@ def _empty_map() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.intp)
 
 
+AVAILABLE_MODES = (None, "odometry")
+
+
 def make_estimator(configs, rng: np.random.Generator):
     mode = configs.slam.slam
     if mode is None:

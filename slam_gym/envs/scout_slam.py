@@ -117,11 +117,13 @@ class ScoutSLAMEnv(gym.Env):
             "features": spaces.Box(feature_low, feature_high, dtype=np.float32),
             "features_mask": spaces.MultiBinary(k),
         }
+        self._feature_low, self._feature_high = feature_low, feature_high
         return spaces.Dict({key: all_spaces[key] for key in cfg.env.observation_keys})
 
     def _flat_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lows, highs = [], []
-        for key, space in self._dict_space.spaces.items():
+        for key in self.configs.env.observation_keys:  # the order _observation concatenates in
+            space = self._dict_space[key]
             if key == "image":
                 lows.append(np.zeros(space.shape).ravel())
                 highs.append(np.ones(space.shape).ravel())
@@ -150,7 +152,9 @@ class ScoutSLAMEnv(gym.Env):
         self._steps = 0
         self._kidnap_pending = False
         self._seen = np.zeros(self._world.occupancy.shape, dtype=bool)
-        self._n_reachable = max(int(self._world.occupancy.reachable.sum()), 1)
+        self._reachable_flat = self._world.occupancy.reachable.reshape(-1)
+        self._n_reachable = max(int(self._reachable_flat.sum()), 1)
+        self._coverage_steps = np.arange(0.0, cfg.sensor.max_range, _COVERAGE_SAMPLE_SPACING)
         self._estimator = make_estimator(cfg, self._slam_rng)
         out = self._estimator.reset(np.array(start, dtype=float))
         self._true_path = [self._robot.pose[:2].copy()]
@@ -308,18 +312,20 @@ class ScoutSLAMEnv(gym.Env):
         angles, dist, _, _ = cast
         angles = angles[::_COVERAGE_COLUMN_STRIDE]
         reach = np.minimum(dist[::_COVERAGE_COLUMN_STRIDE], self.configs.sensor.max_range)
-        steps = np.arange(0.0, self.configs.sensor.max_range, _COVERAGE_SAMPLE_SPACING)
-        along = np.where(steps[None, :] <= reach[:, None], steps[None, :], 0.0)  # (R, S)
+        along = self._coverage_steps[None, :] * (self._coverage_steps[None, :] <= reach[:, None])  # (R, S)
         pose = self._robot.pose
         points = np.stack(
             [pose[0] + along * np.cos(angles)[:, None], pose[1] + along * np.sin(angles)[:, None]], axis=-1
         ).reshape(-1, 2)
         r, c = self._world.occupancy.cell_of(points)
-        fresh = np.zeros(self._seen.shape, dtype=bool)
-        fresh[r, c] = True
-        fresh &= self._world.occupancy.reachable & ~self._seen
-        self._seen |= fresh
-        return int(fresh.sum())
+        flat = r * self._seen.shape[1] + c
+        seen = self._seen.reshape(-1)
+        fresh = flat[self._reachable_flat[flat] & ~seen[flat]]
+        if len(fresh) == 0:
+            return 0
+        fresh = np.unique(fresh)
+        seen[fresh] = True
+        return int(len(fresh))
 
     def _info(self, out, rows, true_ids, collided: bool, kidnapped: bool) -> dict:
         truth = self._robot.pose
@@ -349,7 +355,7 @@ class ScoutSLAMEnv(gym.Env):
             "relocalized": bool(out.relocalized),
             "nees": nees if math.isfinite(nees) else 0.0,
             "collision": bool(collided),
-            "coverage": float(self._seen.sum() / self._n_reachable),
+            "coverage": float(np.count_nonzero(self._seen) / self._n_reachable),
             "true_pose": truth.astype(np.float64),
         }
 
@@ -361,17 +367,12 @@ class ScoutSLAMEnv(gym.Env):
         feats[:n] = rows[:n]
         mask = np.zeros(k, dtype=np.int8)
         mask[:n] = 1
-        space = self._dict_space.spaces
         values = {
             "image": self._image,
-            "odometry": np.clip(self._odometry, -_ODOMETRY_BOUND, _ODOMETRY_BOUND).astype(np.float32),
-            "pose_estimate": np.clip(out.pose, -_POSE_BOUND, _POSE_BOUND).astype(np.float32),
-            "pose_uncertainty": np.clip(np.sqrt(np.maximum(np.diag(out.covariance), 0.0)), 0, _POSE_BOUND).astype(
-                np.float32
-            ),
-            "features": np.clip(feats.ravel(), space["features"].low, space["features"].high)
-            if "features" in space
-            else None,
+            "odometry": _bounded(self._odometry, _ODOMETRY_BOUND),
+            "pose_estimate": _bounded(out.pose, _POSE_BOUND),
+            "pose_uncertainty": _bounded(np.sqrt(np.maximum(np.diag(out.covariance), 0.0)), _POSE_BOUND),
+            "features": np.minimum(np.maximum(feats.ravel(), self._feature_low), self._feature_high),
             "features_mask": mask,
         }
         obs = {key: values[key] for key in cfg.env.observation_keys}
@@ -382,3 +383,8 @@ class ScoutSLAMEnv(gym.Env):
             for key in cfg.env.observation_keys
         ]
         return np.concatenate(parts)
+
+
+def _bounded(values: np.ndarray, bound: float) -> np.ndarray:
+    """float32 copy clipped to [-bound, bound] (np.clip's Python overhead shows in step())."""
+    return np.minimum(np.maximum(values, -bound), bound).astype(np.float32)

@@ -119,15 +119,18 @@ class FeatureSensor:
     def _line_of_sight(self, pose: np.ndarray, candidates: np.ndarray, distance: np.ndarray) -> np.ndarray:
         # Features sit just off a wall face: stop the query 2 cm short so the feature's own wall
         # does not hide it, while a wall between robot and feature still does.
+        if len(candidates) == 0:
+            return candidates
+        shorten = np.maximum(distance[candidates] - 0.02, 0.0) / np.maximum(distance[candidates], 1e-9)
+        ends = pose[:2] + (self.features.positions[candidates] - pose[:2]) * shorten[:, None]
         origin = (float(pose[0]), float(pose[1]))
-        keep = []
-        for k in candidates:
-            target = self.features.positions[k]
-            shorten = max(distance[k] - 0.02, 0.0) / max(distance[k], 1e-9)
-            end = (origin[0] + (target[0] - origin[0]) * shorten, origin[1] + (target[1] - origin[1]) * shorten)
-            if self.space.segment_query_first(origin, end, 0.0, self._filter) is None:
-                keep.append(k)
+        blocked = self._query
+        keep = [k for k, end in zip(candidates.tolist(), ends.tolist()) if not blocked(origin, end)]
         return np.array(keep, dtype=np.intp)
+
+    def _query(self, start, end) -> bool:
+        """Whether a wall lies on the segment: pymunk's first-hit segment query."""
+        return self.space.segment_query_first(start, end, 0.0, self._filter) is not None
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:

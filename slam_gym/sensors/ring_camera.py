@@ -76,14 +76,26 @@ class RingCamera:
         self.wall_length = lengths
         panels = np.ceil(lengths / PANEL_WIDTH).astype(np.intp) + 1
         self.atlas_offset = np.concatenate([[0], np.cumsum(panels)[:-1]])
-        self.atlas = np.concatenate([_wall_texture(wall, n) for wall, n in zip(walls, panels)])
-        # Distances at which floor / ceiling rows meet the floor / ceiling plane.
-        with np.errstate(divide="ignore"):
-            self.floor_distance = np.where(self.tan_e < 0, config.camera_height / -self.tan_e, np.inf)
-            self.ceiling_distance = np.where(
-                self.tan_e > 0, (config.wall_height - config.camera_height) / self.tan_e, np.inf
-            )
+        atlas = np.concatenate([_wall_texture(wall, n) for wall, n in zip(walls, panels)])
+        self.atlas_flat = atlas.reshape(-1, 3).astype(np.float32)  # row = panel * PANEL_ROWS + band
         self.band_height = config.wall_height / PANEL_ROWS
+        # Where each row meets the floor (looking down) or the ceiling (looking up).
+        floor = self.tan_e < 0
+        self.row_plane = np.where(floor, 0, 1)
+        self.plane_distance = np.minimum(
+            np.where(
+                floor,
+                config.camera_height / np.maximum(-self.tan_e, 1e-9),
+                (config.wall_height - config.camera_height) / np.maximum(self.tan_e, 1e-9),
+            ),
+            1e3,
+        )
+        self.plane_depth = self.plane_distance.astype(np.float32)
+        self.inv_tile = np.where(floor, 1.0 / FLOOR_TILE, 1.0 / CEILING_TILE)
+        self.plane_colours = np.array(  # [floor, ceiling] x [dark, light tile]
+            [[(0.35, 0.32, 0.28), (0.55, 0.50, 0.42)], [(0.75, 0.76, 0.78), (0.92, 0.92, 0.88)]],
+            dtype=np.float32,
+        )
 
     def ray_angles(self, theta: float) -> np.ndarray:
         q = self.config.heading_quantum
@@ -104,35 +116,31 @@ class RingCamera:
         cfg = self.config
         angles, dist, idx, s = self.cast(pose) if cast is None else cast
         hit = idx >= 0
-        z = cfg.camera_height + dist[None, :] * self.tan_e[:, None]  # (H, W) height on the wall
+        z = cfg.camera_height + self.tan_e[:, None] * dist[None, :]  # (H, W) height on the wall
         on_wall = hit[None, :] & (z >= 0.0) & (z <= cfg.wall_height)
-        u = np.minimum((s * self.wall_length[idx] / PANEL_WIDTH).astype(np.intp), 10**9)
-        col_index = np.where(hit, self.atlas_offset[np.maximum(idx, 0)] + u, 0)  # (W,)
-        band = np.clip((z / self.band_height).astype(np.intp), 0, PANEL_ROWS - 1)
-        image = self.atlas[col_index[None, :], band]  # (H, W, 3) float
-        depth = np.where(on_wall, dist[None, :], 0.0)
+        u = (s * self.wall_length[idx] / PANEL_WIDTH).astype(np.intp)
+        column = np.where(hit, self.atlas_offset[idx] + u, 0)  # (W,) panel column in the atlas
+        band = np.clip((z * (1.0 / self.band_height)).astype(np.intp), 0, PANEL_ROWS - 1)
+        wall_rgb = np.take(self.atlas_flat, column[None, :] * PANEL_ROWS + band, axis=0)  # (H, W, 3)
+        bg_rgb, bg_depth = self._floor_and_ceiling(pose, angles)
+        image = np.where(on_wall[..., None], wall_rgb, bg_rgb)
+        depth = np.where(on_wall, dist[None, :].astype(np.float32), bg_depth)
+        shade = 255.0 / (1.0 + depth * (1.0 / 6.0))
+        return (image * shade[..., None]).astype(np.uint8)
 
-        below = ~on_wall & (z < 0.0)
-        above = ~on_wall & ~below
-        cos_a, sin_a = np.cos(angles), np.sin(angles)
-        image, depth = _tile(image, depth, below, self.floor_distance, pose, cos_a, sin_a, FLOOR_TILE, (0.55, 0.50, 0.42), (0.35, 0.32, 0.28))
-        image, depth = _tile(image, depth, above, self.ceiling_distance, pose, cos_a, sin_a, CEILING_TILE, (0.92, 0.92, 0.88), (0.75, 0.76, 0.78))
-        shade = 1.0 / (1.0 + depth / 6.0)
-        return np.clip(image * shade[..., None] * 255.0, 0, 255).astype(np.uint8)
+    def _floor_and_ceiling(self, pose: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tiled floor and ceiling as if no wall stood in front: colours (H, W, 3), depth (H, W).
 
-
-def _tile(image, depth, mask, plane_distance, pose, cos_a, sin_a, tile, light, dark):
-    """Paint a tiled floor or ceiling where ``mask`` holds, at each row's plane distance."""
-    if not mask.any():
-        return image, depth
-    rows, cols = np.nonzero(mask)
-    d = np.minimum(plane_distance[rows], 1e3)
-    x = pose[0] + d * cos_a[cols]
-    y = pose[1] + d * sin_a[cols]
-    parity = (np.floor(x / tile).astype(np.intp) + np.floor(y / tile).astype(np.intp)) & 1
-    image[rows, cols] = np.where(parity[:, None] == 1, np.array(light), np.array(dark))
-    depth[rows, cols] = d
-    return image, depth
+        Each row meets its plane at one distance (``plane_distance``), so the tile parity is an
+        outer product of row distances and column directions.
+        """
+        d = self.plane_distance[:, None]
+        x = pose[0] + d * np.cos(angles)[None, :]
+        y = pose[1] + d * np.sin(angles)[None, :]
+        parity = (np.floor(x * self.inv_tile[:, None]) + np.floor(y * self.inv_tile[:, None])).astype(np.intp) & 1
+        return self.plane_colours[self.row_plane[:, None], parity], np.broadcast_to(
+            self.plane_depth[:, None], parity.shape
+        )
 
 
 def _wall_texture(wall: np.ndarray, panels: int) -> np.ndarray:

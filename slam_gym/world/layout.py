@@ -30,6 +30,10 @@ class Room:
     x1: float
     y1: float
 
+    def __post_init__(self) -> None:
+        for name in ("x0", "y0", "x1", "y1"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
     @property
     def center(self) -> tuple[float, float]:
         return (0.5 * (self.x0 + self.x1), 0.5 * (self.y0 + self.y1))
@@ -57,6 +61,8 @@ class Layout:
         object.__setattr__(self, "walls", walls)
         xs, ys = walls[:, [0, 2]], walls[:, [1, 3]]
         object.__setattr__(self, "_bounds", (xs.min(), ys.min(), xs.max(), ys.max()))
+        if self.start is not None:
+            object.__setattr__(self, "start", tuple(float(v) for v in self.start))
         if self.start is None and self.rooms:
             cx, cy = self.rooms[0].center
             object.__setattr__(self, "start", (cx, cy, 0.0))
@@ -125,7 +131,9 @@ def save_layout(layout: Layout, path: str | os.PathLike) -> None:
     path = os.fspath(path)
     lines = ["# slam_gym layout", f"name {layout.name}"]
     lines += ["wall " + " ".join(repr(float(v)) for v in w) for w in layout.walls]
-    lines += [f"room {r.name} {r.x0!r} {r.y0!r} {r.x1!r} {r.y1!r}" for r in layout.rooms]
+    lines += [
+        f"room {r.name} " + " ".join(repr(float(v)) for v in (r.x0, r.y0, r.x1, r.y1)) for r in layout.rooms
+    ]
     if layout.start is not None:
         lines.append("start " + " ".join(repr(float(v)) for v in layout.start))
     directory = os.path.dirname(os.path.abspath(path))

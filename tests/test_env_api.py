@@ -1,0 +1,167 @@
+"""ScoutSLAM-v0 as a Gymnasium environment: checkers, determinism, copies, vector envs."""
+
+import copy
+import functools
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+from conftest import drive
+from slam_gym.envs import ScoutSLAMEnv
+
+
+def _same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("slam", ["odometry", None])
+def test_gymnasium_check_env_passes_without_warnings(slam):
+    env = ScoutSLAMEnv(slam=slam)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env, skip_render_check=True)
+
+
+def test_gymnasium_render_check_passes(monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # the checker also opens the "human" mode
+    env = gym.make("ScoutSLAM-v0", slam="odometry", render_mode="rgb_array").unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+
+
+@pytest.mark.parametrize("flatten", [False, True])
+def test_stable_baselines3_check_env_passes_without_warnings(flatten):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = ScoutSLAMEnv(slam="odometry", flatten_observation=flatten)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_checker.check_env(env, warn=True)
+
+
+def test_registration_is_idempotent_and_module_qualified_id_works():
+    import importlib
+
+    import slam_gym
+
+    importlib.reload(slam_gym)
+    env = gym.make("slam_gym:ScoutSLAM-v0", slam="odometry")
+    assert env.spec.max_episode_steps == 1000
+    env.close()
+
+
+def test_same_seed_same_actions_identical_and_different_seed_differs(make_env):
+    runs = []
+    for seed in (7, 7, 8):
+        env = make_env(clutter_rate=0.5)
+        obs, info = env.reset(seed=seed)
+        runs.append([(obs, 0.0, info)] + drive(env, 300, seed=1))
+    for (o1, r1, i1), (o2, r2, i2) in zip(runs[0], runs[1]):
+        assert _same(o1, o2) and r1 == r2 and _same(i1, i2)
+    differs = any(not _same(a[0], b[0]) for a, b in zip(runs[0], runs[2]))
+    assert differs
+
+
+def test_truncates_at_max_episode_steps(make_env):
+    env = make_env(max_episode_steps=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(2, np.float32))[3] for _ in range(5)]
+    assert flags == [False] * 4 + [True]
+    direct = ScoutSLAMEnv(slam="odometry", max_episode_steps=3)
+    direct.reset(seed=0)
+    assert [direct.step(np.zeros(2))[3] for _ in range(3)] == [False, False, True]
+
+
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+def test_copies_mid_episode_continue_identically(how, make_env):
+    env = make_env(clutter_rate=0.5)
+    env.reset(seed=3)
+    drive(env, 40, seed=2)
+    clone = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)
+    a = drive(env, 60, seed=5)
+    b = drive(clone, 60, seed=5)
+    for (o1, r1, i1), (o2, r2, i2) in zip(a, b):
+        assert _same(o1, o2) and r1 == r2 and _same(i1, i2)
+
+
+def test_async_vector_env_with_spawned_workers():
+    fn = functools.partial(gym.make, "slam_gym:ScoutSLAM-v0", slam="odometry", camera_shape=(36, 64))
+    envs = gym.vector.AsyncVectorEnv([fn, fn], context="spawn")
+    try:
+        obs, infos = envs.reset(seed=[0, 1])
+        assert obs["image"].shape == (2, 36, 64, 3)
+        for _ in range(5):
+            obs, rewards, terms, truncs, infos = envs.step(np.full((2, 2), 0.5, np.float32))
+        assert rewards.shape == (2,) and "map_error" in infos
+        assert not np.array_equal(obs["features"][0], obs["features"][1])
+    finally:
+        envs.close()
+
+
+def test_info_keys_are_plain_finite_scalars(make_env):
+    env = make_env()
+    _, info = env.reset(seed=0)
+    infos = [info] + [i for _, _, i in drive(env, 30)]
+    for info in infos:
+        for key in ("map_error", "pose_error", "heading_error", "nees", "coverage"):
+            assert isinstance(info[key], float) and np.isfinite(info[key]), key
+        for key in ("n_features", "n_forgotten", "n_false_associations"):
+            assert isinstance(info[key], int), key
+        assert isinstance(info["kidnapped"], bool) and isinstance(info["relocalized"], bool)
+
+
+def test_odometry_mode_drifts_and_oracle_mode_is_exact(make_env):
+    env = make_env(encoder_noise_deg_s=60.0)
+    env.reset(seed=0)
+    info = drive(env, 200)[-1][2]
+    assert info["pose_error"] > 0.0 and info["nees"] > 0.0
+    oracle = make_env(slam=None)
+    oracle.reset(seed=0)
+    info = drive(oracle, 50)[-1][2]
+    assert info["pose_error"] == 0.0
+
+
+def test_flat_observation_matches_dict_values():
+    dict_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"))
+    flat_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"), flatten_observation=True)
+    d, _ = dict_env.reset(seed=4)
+    f, _ = flat_env.reset(seed=4)
+    assert set(d) == {"odometry", "features_mask"}
+    np.testing.assert_array_equal(f, np.concatenate([d["odometry"], d["features_mask"].astype(np.float32)]))
+    assert flat_env.observation_space.contains(f)
+
+
+def test_exploration_reward_and_coverage_grow_when_driving(make_env):
+    env = make_env()
+    _, info0 = env.reset(seed=0)
+    steps = drive(env, 150)
+    assert steps[-1][2]["coverage"] > info0["coverage"]
+    assert sum(r for _, r, _ in steps) > 0
+
+
+def test_collision_is_reported_and_penalised(make_env):
+    env = make_env()
+    env.reset(seed=0, options={"pose": (6.0, 4.3, -np.pi / 2)})  # facing the wall y = 4
+    infos = [env.step(np.ones(2, np.float32)) for _ in range(20)]
+    assert any(i[4]["collision"] for i in infos)
+    assert min(i[1] for i in infos) < 0
+    assert env.unwrapped.true_pose[1] > 4.0  # the wall stopped it
+
+
+def test_human_render_opens_a_window_with_dummy_video_driver(monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = ScoutSLAMEnv(slam="odometry", render_mode="human")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    assert env._window is not None
+    env.close()

@@ -1,0 +1,80 @@
+"""Wheel odometry: the encoder noise statistics match the configured model, Q follows from it."""
+
+import math
+
+import numpy as np
+import pytest
+
+from slam_gym.odometry import DeadReckoning, compose, relative_pose, wheel_increment
+from slam_gym.robot import Robot, RobotConfig
+from slam_gym.world import World, WorldConfig
+
+
+def test_wheel_increment_jacobian_matches_finite_differences():
+    for left, right in [(1.0, 1.0), (0.3, 2.0), (-1.0, 1.0), (1.0, 1.0 + 1e-6)]:
+        u, jac = wheel_increment(left, right, 0.02, 0.1)
+        eps = 1e-7
+        num = np.stack(
+            [(wheel_increment(left + eps, right, 0.02, 0.1)[0] - u) / eps,
+             (wheel_increment(left, right + eps, 0.02, 0.1)[0] - u) / eps], axis=1)
+        np.testing.assert_allclose(jac, num, atol=1e-6)
+
+
+def test_compose_and_relative_pose_are_inverse():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-3, 3, 3)
+        u = rng.uniform(-1, 1, 3)
+        np.testing.assert_allclose(relative_pose(a, compose(a, u)), u, atol=1e-12)
+
+
+@pytest.mark.parametrize("noise_deg_s", [10.0, 60.0, 120.0])
+def test_odometry_error_statistics_match_configured_encoder_noise(noise_deg_s):
+    """Drive the pymunk Scout in open floor and compare encoder odometry with the true motion."""
+    cfg = RobotConfig(encoder_noise_deg_s=noise_deg_s)
+    world = World.build(WorldConfig(), 0, cfg.radius)
+    robot = Robot(cfg, world.space, (12.0, 7.0, 0.0))  # centre of the east central room
+    rng = np.random.default_rng(1)
+    wheel_err, heading_z, forward_z = [], [], []
+    for k in range(3000):
+        if k % 10 == 0:
+            robot.set_pose(12.0, 7.0, rng.uniform(-np.pi, np.pi))
+        action = rng.uniform(-1.0, 1.0, 2)
+        before = robot.pose
+        motion = robot.step(action, rng)
+        assert not motion.collided
+        true_u = relative_pose(before, robot.pose)
+        err = motion.odometry - true_u
+        err[2] = math.remainder(err[2], 2 * math.pi)
+        wheel_err.append(motion.encoder - motion.true_wheel)
+        heading_z.append(err[2] / math.sqrt(motion.covariance[2, 2]))
+        forward_z.append(err[0] / math.sqrt(motion.covariance[0, 0]))
+    wheel_err = np.array(wheel_err)
+    sigma = math.radians(noise_deg_s) * cfg.dt
+    np.testing.assert_allclose(wheel_err.std(axis=0), sigma, rtol=0.06)
+    assert np.all(np.abs(wheel_err.mean(axis=0)) < 4 * sigma / math.sqrt(len(wheel_err)))
+    # Normalised by the covariance handed to the SLAM, the true errors have unit variance.
+    assert abs(np.std(heading_z) - 1.0) < 0.06
+    assert abs(np.std(forward_z) - 1.0) < 0.1
+
+
+def test_dead_reckoning_covariance_grows_and_matches_monte_carlo():
+    cfg = RobotConfig(encoder_noise_deg_s=60.0)
+    sigma = cfg.sigma_phi
+    rng = np.random.default_rng(2)
+    true_wheels = np.array([1.0, 1.2])
+    finals = []
+    for trial in range(400):
+        dr = DeadReckoning(np.zeros(3))
+        for _ in range(30):
+            enc = true_wheels + rng.normal(0, sigma, 2)
+            u, jac = wheel_increment(enc[0], enc[1], cfg.wheel_radius, cfg.wheel_base)
+            dr.predict(u, sigma**2 * jac @ jac.T)
+        finals.append(dr.pose)
+    truth = DeadReckoning(np.zeros(3))
+    for _ in range(30):
+        u, _ = wheel_increment(*true_wheels, cfg.wheel_radius, cfg.wheel_base)
+        truth.predict(u, np.zeros((3, 3)))
+    finals = np.array(finals)
+    mc_cov = np.cov((finals - truth.pose).T)
+    np.testing.assert_allclose(np.diag(dr.covariance), np.diag(mc_cov), rtol=0.2)

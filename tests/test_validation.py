@@ -1,0 +1,121 @@
+"""Bad input is a clear ValueError that names the problem, never a crash deep in numpy."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from slam_gym.config import KEYWORDS
+from slam_gym.envs import ScoutSLAMEnv
+
+
+@pytest.mark.parametrize(
+    "kwargs,names",
+    [
+        ({"lay0ut": "office"}, ["lay0ut", "layout"]),
+        ({"slam": "fastslam"}, ["slam", "ekf", "appearance", "odometry"]),
+        ({"association": "icp"}, ["association", "jcbb", "nn", "known"]),
+        ({"estimator": "ceres"}, ["estimator", "batch", "iekf", "spring"]),
+        ({"layout": "castle"}, ["layout", "office", "random"]),
+        ({"memory_limit": 0}, ["memory_limit"]),
+        ({"memory_limit": 2.5}, ["memory_limit"]),
+        ({"freshness_probability": 1.5}, ["freshness_probability"]),
+        ({"encoder_noise_deg_s": -1.0}, ["encoder_noise_deg_s"]),
+        ({"encoder_noise_deg_s": float("nan")}, ["encoder_noise_deg_s"]),
+        ({"feature_distinctiveness": "vivid"}, ["feature_distinctiveness", "distinct", "normal"]),
+        ({"feature_distinctiveness": 2.0}, ["feature_distinctiveness"]),
+        ({"camera_shape": (40,)}, ["camera_shape"]),
+        ({"camera_shape": (40, 250)}, ["camera_shape", "multiple of 4"]),
+        ({"camera_shape": (10, 256)}, ["camera_shape"]),
+        ({"render_mode": "ascii"}, ["render_mode", "rgb_array", "human"]),
+        ({"observation_keys": ("image", "lidar")}, ["observation_keys", "lidar"]),
+        ({"max_episode_steps": 0}, ["max_episode_steps"]),
+        ({"clutter_rate": -0.1}, ["clutter_rate"]),
+        ({"report_timing": "yes"}, ["report_timing"]),
+    ],
+)
+def test_bad_keywords_name_the_setting_and_what_is_allowed(kwargs, names):
+    with pytest.raises(ValueError) as err:
+        ScoutSLAMEnv(**kwargs)
+    for name in names:
+        assert name in str(err.value)
+
+
+def test_gym_make_passes_keywords_through_to_validation():
+    with pytest.raises(ValueError, match="slam"):
+        gym.make("ScoutSLAM-v0", slam="nope")
+    assert "encoder_noise_deg_s" in KEYWORDS and "feature_distinctiveness" in KEYWORDS
+
+
+def test_unfinished_slam_modes_raise_a_clear_error_until_they_exist():
+    from slam_gym.envs import estimators
+
+    for mode in ("ekf", "appearance"):
+        if mode in estimators.AVAILABLE_MODES:
+            continue
+        env = ScoutSLAMEnv(slam=mode)
+        with pytest.raises(NotImplementedError, match=mode):
+            env.reset(seed=0)
+
+
+@pytest.fixture
+def env():
+    e = ScoutSLAMEnv(slam="odometry")
+    e.reset(seed=0)
+    return e
+
+
+@pytest.mark.parametrize(
+    "action,message",
+    [
+        ([np.nan, 0.0], "finite"),
+        ([np.inf, 0.0], "finite"),
+        ([0.0, 0.0, 0.0], "shape"),
+        ([[0.0, 0.0]], "shape"),
+        ("forward", "action"),
+        (None, "action"),
+    ],
+)
+def test_bad_actions_are_value_errors(env, action, message):
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+
+
+def test_out_of_range_actions_are_clipped(env):
+    env.reset(seed=1)
+    a, *_ = env.step(np.array([5.0, -7.0]))
+    twin = ScoutSLAMEnv(slam="odometry")
+    twin.reset(seed=1)
+    b, *_ = twin.step(np.array([1.0, -1.0]))
+    np.testing.assert_array_equal(a["odometry"], b["odometry"])
+
+
+@pytest.mark.parametrize(
+    "pose,message",
+    [
+        ((6.0, 4.0, 0.0), "inside a wall"),  # on the wall y = 4
+        ((6.0, 4.04, 0.0), "inside a wall"),  # footprint overlaps it
+        ((25.0, 5.0, 0.0), "outside the building"),
+        ((-1.0, 5.0, 0.0), "outside the building"),
+        ((float("nan"), 5.0, 0.0), "finite"),
+        (("a", 5.0, 0.0), "three numbers"),
+    ],
+)
+def test_teleport_rejects_walls_outside_and_garbage(env, pose, message):
+    before = env.true_pose.copy()
+    with pytest.raises(ValueError, match=message):
+        env.teleport(*pose)
+    np.testing.assert_array_equal(env.true_pose, before)  # nothing moved
+
+
+def test_teleport_moves_robot_and_marks_kidnap_without_telling_the_slam(env):
+    env.teleport(12.0, 7.0, 1.0)
+    np.testing.assert_allclose(env.true_pose, [12.0, 7.0, 1.0])
+    obs, _, _, _, info = env.step(np.zeros(2))
+    assert info["kidnapped"] and info["pose_error"] > 5.0
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert not info["kidnapped"]
+
+
+def test_step_before_reset_is_a_clear_error():
+    with pytest.raises(gym.error.ResetNeeded):
+        ScoutSLAMEnv(slam="odometry").step(np.zeros(2))
