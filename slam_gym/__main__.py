@@ -1,0 +1,3 @@
+from slam_gym.cli import main
+
+raise SystemExit(main())
