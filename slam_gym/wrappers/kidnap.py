@@ -1,0 +1,65 @@
+"""KidnapWrapper: teleport the robot to a random free pose, unannounced to the SLAM.
+
+The kidnapped-robot (relocation) problem of the first paper (sec. III): "the robot is abruptly
+moved to a new place in the map" and must relocate itself on its original map. The wrapper calls
+``env.unwrapped.teleport`` before the step it kidnaps at; that step's ``info["kidnapped"]`` is True
+(ground truth, which the SLAM never reads).
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+
+class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Kidnap at the given step numbers and/or with a per-step probability.
+
+    Args:
+        env: a ScoutSLAM-v0 environment (possibly wrapped).
+        at_steps: step indices (0 = the first step after reset) at which to kidnap.
+        rate: per-step kidnap probability, or None.
+        min_distance: the new pose is at least this far (m) from the old one.
+
+    Poses are drawn from the environment's own ``np_random``, so ``reset(seed=...)`` fixes them.
+    """
+
+    def __init__(self, env: gym.Env, at_steps=(), rate: float | None = None, min_distance: float = 1.0):
+        try:
+            steps = tuple(int(s) for s in at_steps)
+        except (TypeError, ValueError):
+            raise ValueError(f"at_steps={at_steps!r} must be a sequence of step numbers") from None
+        if any(s < 0 for s in steps) or any(int(s) != s for s in at_steps):
+            raise ValueError(f"at_steps={at_steps!r} must hold non-negative integers")
+        if rate is not None and (isinstance(rate, bool) or not 0.0 <= float(rate) <= 1.0 or math.isnan(float(rate))):
+            raise ValueError(f"rate={rate!r} must be None or a probability in [0, 1]")
+        if not (isinstance(min_distance, (int, float)) and 0.0 <= min_distance < 1e3):
+            raise ValueError(f"min_distance={min_distance!r} must be a distance in [0, 1000) m")
+        gym.utils.RecordConstructorArgs.__init__(self, at_steps=steps, rate=rate, min_distance=min_distance)
+        gym.Wrapper.__init__(self, env)
+        if not hasattr(env.unwrapped, "teleport"):
+            raise ValueError("KidnapWrapper needs an environment with teleport() (ScoutSLAM-v0)")
+        self.at_steps = frozenset(steps)
+        self.rate = None if rate is None else float(rate)
+        self.min_distance = float(min_distance)
+        self._step = 0
+
+    def reset(self, **kwargs):
+        self._step = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        base = self.env.unwrapped
+        rng = base.np_random
+        due = self._step in self.at_steps or (self.rate is not None and rng.random() < self.rate)
+        if due:
+            here = base.true_pose
+            for _ in range(1000):
+                pose = base.sample_free_pose(rng)
+                if math.hypot(pose[0] - here[0], pose[1] - here[1]) >= self.min_distance:
+                    break
+            base.teleport(*pose)
+        self._step += 1
+        return self.env.step(action)

@@ -1,0 +1,53 @@
+"""KidnapWrapper: kidnaps when told, to free poses, reproducibly, and reports it in info."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from slam_gym.wrappers import KidnapWrapper
+
+
+def _env(**kw):
+    return KidnapWrapper(gym.make("ScoutSLAM-v0", slam="odometry", camera_shape=(36, 64)), **kw)
+
+
+def test_kidnaps_exactly_at_the_given_steps_to_free_far_poses():
+    env = _env(at_steps=(3, 10), min_distance=2.0)
+    env.reset(seed=0)
+    flags, jumps = [], []
+    for _ in range(15):
+        before = env.unwrapped.true_pose.copy()
+        *_, info = env.step(np.zeros(2, np.float32))
+        flags.append(info["kidnapped"])
+        jumps.append(np.hypot(*(info["true_pose"][:2] - before[:2])))
+    assert [i for i, f in enumerate(flags) if f] == [3, 10]
+    assert all(jumps[i] >= 2.0 for i in (3, 10))
+    assert max(j for i, j in enumerate(jumps) if i not in (3, 10)) < 0.05
+    assert env.unwrapped._pose_is_free(*env.unwrapped.true_pose)
+
+
+def test_rate_kidnaps_are_seeded_by_reset():
+    runs = []
+    for _ in range(2):
+        env = _env(rate=0.2)
+        env.reset(seed=5)
+        runs.append([env.step(np.zeros(2, np.float32))[4]["kidnapped"] for _ in range(40)])
+    assert runs[0] == runs[1] and 3 <= sum(runs[0]) <= 16
+
+
+def test_reset_restarts_the_step_count():
+    env = _env(at_steps=(1,))
+    for _ in range(2):
+        env.reset(seed=0)
+        assert [env.step(np.zeros(2, np.float32))[4]["kidnapped"] for _ in range(3)] == [False, True, False]
+
+
+@pytest.mark.parametrize("kw", [{"at_steps": (-1,)}, {"at_steps": "abc"}, {"rate": 1.5}, {"rate": float("nan")}, {"min_distance": -1}])
+def test_bad_arguments_are_value_errors(kw):
+    with pytest.raises(ValueError):
+        _env(**kw)
+
+
+def test_records_constructor_args_for_spec_round_trip():
+    env = _env(at_steps=(2,), rate=0.1)
+    assert env.spec.additional_wrappers[-1].kwargs == {"at_steps": (2,), "rate": 0.1, "min_distance": 1.0}
