@@ -45,8 +45,11 @@ def render_frame(env) -> np.ndarray:
         cv2.line(canvas, tuple(map(int, a)), tuple(map(int, b)), (20, 20, 20), thickness)
     for u, v in px(world.features.positions):
         cv2.circle(canvas, (int(u), int(v)), 2, (170, 170, 170), -1)
-    positions, covariances, _ = env._estimator.map()
-    for mean, cov in zip(positions, covariances):
+    view = env._estimator.map()
+    if view.links is not None:
+        for a, b in view.links:
+            cv2.line(canvas, tuple(map(int, px(a)[0])), tuple(map(int, px(b)[0])), (240, 150, 0), 1, cv2.LINE_AA)
+    for mean, cov in zip(view.positions, view.covariances):
         centre = tuple(map(int, px(mean)[0]))
         vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
         axes = 2.0 * np.sqrt(np.maximum(vals, 0.0)) * scale  # 2-sigma

@@ -1,17 +1,22 @@
 """Adapters between the environment and the SLAM run inside ``step()``.
 
-Each estimator sees only what a robot would (encoder odometry with its covariance, the feature
-scan, the ring image) plus, for ``association="known"``, the scan's true identities. It reports
-its pose estimate and map; the environment alone compares them with ground truth.
+Each estimator's SLAM sees only what a robot would (encoder odometry with its covariance, the
+feature scan, the ring image) plus, for ``association="known"``, the scan's true identities. The
+adapter also keeps the bookkeeping the environment needs to judge it against ground truth (which
+true feature each mapped feature came from, where each node truly was); that bookkeeping never
+flows back into the SLAM.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from slam_gym.odometry import DeadReckoning
+
+AVAILABLE_MODES = (None, "odometry", "appearance")
 
 
 @dataclass
@@ -25,23 +30,37 @@ class EstimatorOutput:
     n_forgotten: int = 0
 
 
+@dataclass
+class MapView:
+    """The estimated map and, row by row, the truth it should match (NaN where it has none)."""
+
+    positions: np.ndarray  # (n, 2)
+    covariances: np.ndarray  # (n, 2, 2)
+    true_positions: np.ndarray  # (n, 2); NaN rows: spurious features (born from clutter)
+    links: np.ndarray | None = None  # (k, 2, 2) segments to draw (revisit links), or None
+
+    @classmethod
+    def empty(cls) -> "MapView":
+        return cls(np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 2)))
+
+
 class OracleEstimator:
     """``slam=None``: no estimator runs; the reported estimate is the true pose, zero covariance."""
 
-    def reset(self, pose: np.ndarray) -> EstimatorOutput:
-        return EstimatorOutput(np.asarray(pose, float).copy(), np.zeros((3, 3)))
+    def reset(self, pose, image, true_pose) -> EstimatorOutput:
+        return EstimatorOutput(np.asarray(true_pose, float).copy(), np.zeros((3, 3)))
 
     def step(self, motion, rows, true_ids, image, true_pose) -> EstimatorOutput:
         return EstimatorOutput(np.asarray(true_pose, float).copy(), np.zeros((3, 3)))
 
-    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _empty_map()
+    def map(self) -> MapView:
+        return MapView.empty()
 
 
 class OdometryEstimator:
     """``slam="odometry"``: dead reckoning from the encoders; no map."""
 
-    def reset(self, pose: np.ndarray) -> EstimatorOutput:
+    def reset(self, pose, image, true_pose) -> EstimatorOutput:
         self._dr = DeadReckoning(pose)
         return EstimatorOutput(self._dr.pose.copy(), self._dr.covariance.copy())
 
@@ -49,16 +68,54 @@ class OdometryEstimator:
         self._dr.predict(motion.odometry, motion.covariance)
         return EstimatorOutput(self._dr.pose.copy(), self._dr.covariance.copy())
 
-    def map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return _empty_map()
+    def map(self) -> MapView:
+        return MapView.empty()
 
 
-def _empty_map() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(positions (0, 2), covariances (0, 2, 2), true feature ids (0,))."""
-    return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.intp)
+class AppearanceEstimator:
+    """``slam="appearance"``: place nodes, the KLT place sensor and a pose-graph estimator.
 
+    The map is the revisited places (second paper, Fig. 6: landmark placement error). A revisit
+    whose two nodes were truly more than ``FALSE_REVISIT_DISTANCE`` apart counts as a false
+    association.
+    """
 
-AVAILABLE_MODES = (None, "odometry")
+    FALSE_REVISIT_DISTANCE = 1.0
+
+    def __init__(self, configs):
+        from slam_gym.slam.appearance import AppearanceSLAM, AppearanceSLAMConfig
+
+        self._slam = AppearanceSLAM(AppearanceSLAMConfig(estimator=configs.slam.estimator))
+        self._place_var = self._slam.config.place_sigma**2
+
+    def reset(self, pose, image, true_pose) -> EstimatorOutput:
+        report = self._slam.reset(pose, image)
+        self._node_truth = [np.asarray(true_pose, float)[:2].copy()]
+        return EstimatorOutput(report.pose, report.covariance)
+
+    def step(self, motion, rows, true_ids, image, true_pose) -> EstimatorOutput:
+        report = self._slam.step(motion.odometry, motion.covariance, image)
+        false = 0
+        if report.new_node is not None:
+            self._node_truth.append(np.asarray(true_pose, float)[:2].copy())
+        if report.revisit is not None:
+            a, b = report.revisit
+            false = int(math.dist(self._node_truth[a], self._node_truth[b]) > self.FALSE_REVISIT_DISTANCE)
+        return EstimatorOutput(report.pose, report.covariance, n_false_associations=false)
+
+    def map(self) -> MapView:
+        nodes = self._slam.landmark_nodes
+        if len(nodes) == 0:
+            return MapView.empty()
+        poses = np.array(self._slam.node_poses)
+        positions = poses[nodes, :2]
+        links = np.array([[poses[a, :2], poses[b, :2]] for a, b in self._slam.revisits])
+        return MapView(
+            positions,
+            np.repeat(np.eye(2)[None] * self._place_var, len(nodes), axis=0),
+            np.array(self._node_truth)[nodes],
+            links,
+        )
 
 
 def make_estimator(configs, rng: np.random.Generator):
@@ -67,6 +124,8 @@ def make_estimator(configs, rng: np.random.Generator):
         return OracleEstimator()
     if mode == "odometry":
         return OdometryEstimator()
+    if mode == "appearance":
+        return AppearanceEstimator(configs)
     raise NotImplementedError(
         f"slam={mode!r} is not available in this version yet; use slam='odometry' or slam=None"
     )

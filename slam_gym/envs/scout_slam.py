@@ -156,7 +156,9 @@ class ScoutSLAMEnv(gym.Env):
         self._n_reachable = max(int(self._reachable_flat.sum()), 1)
         self._coverage_steps = np.arange(0.0, cfg.sensor.max_range, _COVERAGE_SAMPLE_SPACING)
         self._estimator = make_estimator(cfg, self._slam_rng)
-        out = self._estimator.reset(np.array(start, dtype=float))
+        cast = self._camera.cast(self._robot.pose)
+        self._image = self._camera.render(self._robot.pose, cast) if self._needs_image else None
+        out = self._estimator.reset(np.array(start, dtype=float), self._image, self._robot.pose)
         self._true_path = [self._robot.pose[:2].copy()]
         self._est_path = [out.pose[:2].copy()]
         self._kidnap_marks: list[np.ndarray] = []
@@ -164,8 +166,6 @@ class ScoutSLAMEnv(gym.Env):
         self._odometry = np.zeros(3)
         rows = np.zeros((0, 4))
         true_ids = np.zeros(0, dtype=np.intp)
-        cast = self._camera.cast(self._robot.pose)
-        self._image = self._camera.render(self._robot.pose, cast) if self._needs_image else None
         self._mark_seen(cast)
         self._map_error = 0.0
         info = self._info(out, rows, true_ids, collided=False, kidnapped=False)
@@ -337,10 +337,10 @@ class ScoutSLAMEnv(gym.Env):
                 nees = float(err @ np.linalg.solve(cov, err))
             except np.linalg.LinAlgError:
                 nees = 0.0
-        positions, _, truth_ids = self._estimator.map()
-        mapped = truth_ids >= 0
+        view = self._estimator.map()
+        mapped = np.isfinite(view.true_positions[:, 0])
         if mapped.any():
-            diff = positions[mapped] - self._world.features.positions[truth_ids[mapped]]
+            diff = view.positions[mapped] - view.true_positions[mapped]
             self._map_error = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
         else:
             self._map_error = 0.0
@@ -348,7 +348,7 @@ class ScoutSLAMEnv(gym.Env):
             "map_error": self._map_error,
             "pose_error": float(math.hypot(err[0], err[1])),
             "heading_error": float(abs(err[2])),
-            "n_features": int(len(positions)),
+            "n_features": int(len(view.positions)),
             "n_forgotten": int(out.n_forgotten),
             "n_false_associations": int(out.n_false_associations),
             "kidnapped": bool(kidnapped),

@@ -1,0 +1,170 @@
+"""Appearance-based SLAM for the Scout (second paper): place nodes, a KLT place sensor, a pose graph.
+
+Arrays and images in, estimates out; no Gymnasium, no pymunk.
+
+* Every ``node_spacing`` metres of odometric travel (0.3 m, sec. VI) a node stores the ring image
+  and the pose estimate. The odometry between consecutive nodes, compounded with its covariance in
+  the previous node's frame, is the motion measurement ``y_i`` with covariance ``P_i`` of the
+  motion cost (eq. 1, 7-12).
+* The virtual place sensor (:mod:`slam_gym.place_recognition`, sec. V) compares the new node's
+  image with the stored ones; a revisit of node ``j`` adds the sensor cost (eq. 2, 13-15): the
+  position-only edge ``z = 0 = X_pj - X_pi`` with covariance ``N``, the locus of places the KLT
+  test calls identical (``place_sigma`` metres, isotropic).
+* At each revisit the chosen estimator re-solves the graph (``"batch"``: linearised ML by
+  Gauss-Newton, eq. 6; ``"iekf"``; ``"spring"``), seeded with the current estimates.
+
+The landmarks of this SLAM are the revisited places (sec. IV-A: "landmarks correspond to sensor
+readings taken at various positions along the path"): ``landmark_nodes`` lists every node that is
+an end of a revisit edge.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slam_gym import validation as check
+from slam_gym.odometry import compose, compose_jacobians
+from slam_gym.place_recognition import PlaceRecognizer, PlaceRecognizerConfig
+from slam_gym.posegraph import PoseGraph, optimize
+
+ESTIMATORS = ("batch", "iekf", "spring")
+
+
+@dataclass(frozen=True)
+class AppearanceSLAMConfig:
+    """Settings of the appearance SLAM.
+
+    node_spacing: odometric travel (m) between nodes (the paper's 0.3 m).
+    estimator: "batch", "iekf" or "spring".
+    place_sigma: SD (m) of the place-locus covariance N of a revisit (eq. 15).
+    exclude_recent_distance: travel (m) within which earlier nodes are not revisit candidates
+        (the previous nodes always look alike).
+    recognizer: the KLT place sensor's settings.
+    """
+
+    node_spacing: float = 0.3
+    estimator: str = "batch"
+    place_sigma: float = 0.15
+    exclude_recent_distance: float = 1.5
+    recognizer: PlaceRecognizerConfig = field(default_factory=PlaceRecognizerConfig)
+
+    def __post_init__(self) -> None:
+        check.number("node_spacing", self.node_spacing, 0.0, 100.0, low_open=True)
+        check.choice("estimator", self.estimator, ESTIMATORS)
+        check.number("place_sigma", self.place_sigma, 0.0, 100.0, low_open=True)
+        check.number("exclude_recent_distance", self.exclude_recent_distance, 0.0, 1e4)
+        if not isinstance(self.recognizer, PlaceRecognizerConfig):
+            raise ValueError(f"recognizer={self.recognizer!r} must be a PlaceRecognizerConfig")
+
+
+@dataclass
+class AppearanceReport:
+    """One step's outcome: current pose estimate and covariance, and what the graph gained."""
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    new_node: int | None = None
+    revisit: tuple[int, int] | None = None  # (earlier node, new node)
+
+
+class AppearanceSLAM:
+    def __init__(self, config: AppearanceSLAMConfig | None = None):
+        self.config = config if config is not None else AppearanceSLAMConfig()
+        self.reset(np.zeros(3))
+
+    def reset(self, pose0: np.ndarray, image: np.ndarray | None = None) -> AppearanceReport:
+        """Start a new map at ``pose0``; ``image`` (the ring image there) becomes node 0."""
+        self.recognizer = PlaceRecognizer(self.config.recognizer)
+        self.node_poses: list[np.ndarray] = []
+        self.node_covariances: list[np.ndarray] = []
+        self.odometry_edges: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        self.revisits: list[tuple[int, int]] = []
+        self._pose0 = np.asarray(pose0, dtype=float).copy()
+        self._since = np.zeros(3)  # odometry since the last node, in its frame
+        self._since_cov = np.zeros((3, 3))
+        self._travel = 0.0
+        report = AppearanceReport(self._pose0.copy(), np.zeros((3, 3)))
+        if image is not None:
+            report.new_node, _ = self._add_node(image)
+        return report
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.node_poses)
+
+    @property
+    def landmark_nodes(self) -> np.ndarray:
+        """Nodes at either end of a revisit edge: the revisited places."""
+        if not self.revisits:
+            return np.zeros(0, dtype=np.intp)
+        return np.unique(np.array(self.revisits, dtype=np.intp).ravel())
+
+    def step(self, u: np.ndarray, q: np.ndarray, image: np.ndarray) -> AppearanceReport:
+        """Fold in one odometry increment ``u`` (covariance ``q``); maybe add a node and revisit."""
+        f_since, f_u = compose_jacobians(self._since, u)
+        self._since_cov = f_since @ self._since_cov @ f_since.T + f_u @ q @ f_u.T
+        self._since = compose(self._since, u)
+        self._travel += math.hypot(u[0], u[1])
+        report = AppearanceReport(*self._current())
+        if self._travel >= self.config.node_spacing:
+            report.new_node, report.revisit = self._add_node(image)
+            report.pose, report.covariance = self._current()
+        return report
+
+    def _current(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.node_poses:
+            base, base_cov = self._pose0, np.zeros((3, 3))
+        else:
+            base, base_cov = self.node_poses[-1], self.node_covariances[-1]
+        f_base, f_u = compose_jacobians(base, self._since)
+        return compose(base, self._since), f_base @ base_cov @ f_base.T + f_u @ self._since_cov @ f_u.T
+
+    def _add_node(self, image: np.ndarray) -> tuple[int, tuple[int, int] | None]:
+        pose, cov = self._current()
+        node = self.n_nodes
+        if node > 0:
+            # The motion measurement y_i with covariance P_i (eq. 1); a floor keeps it invertible.
+            info = np.linalg.inv(self._since_cov + np.diag([1e-10, 1e-10, 1e-12]))
+            self.odometry_edges.append((node - 1, node, self._since.copy(), 0.5 * (info + info.T)))
+        self.node_poses.append(pose)
+        self.node_covariances.append(cov)
+        self._since, self._since_cov, self._travel = np.zeros(3), np.zeros((3, 3)), 0.0
+        recent = int(math.ceil(self.config.exclude_recent_distance / self.config.node_spacing))
+        match = self.recognizer.query(image, pose, cov, exclude_recent=recent)
+        self.recognizer.add(image, pose, cov)
+        if match is None:
+            return node, None
+        self.revisits.append((int(match.node), node))
+        self._solve()
+        return node, (int(match.node), node)
+
+    def graph(self) -> PoseGraph:
+        """The current pose graph: odometry SE(2) edges and position-only revisit edges."""
+        n = self.n_nodes
+        poses = np.array(self.node_poses) if n else np.zeros((0, 3))
+        if self.odometry_edges:
+            i, j, z, info = (np.array(v) for v in zip(*self.odometry_edges))
+        else:
+            i = j = np.zeros(0, np.int64)
+            z, info = np.zeros((0, 3)), np.zeros((0, 3, 3))
+        place_info = np.eye(2) / self.config.place_sigma**2
+        pi = np.array([a for a, _ in self.revisits], dtype=np.int64)
+        pj = np.array([b for _, b in self.revisits], dtype=np.int64)
+        return PoseGraph(
+            poses,
+            i.astype(np.int64),
+            j.astype(np.int64),
+            z,
+            info,
+            position_i=pi,
+            position_j=pj,
+            position_measurements=np.zeros((len(pi), 2)),
+            position_information=np.repeat(place_info[None], len(pi), axis=0),
+        )
+
+    def _solve(self) -> None:
+        result = optimize(self.graph(), method=self.config.estimator)
+        self.node_poses = [p.copy() for p in result.poses]

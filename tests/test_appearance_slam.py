@@ -1,0 +1,67 @@
+"""slam="appearance": nodes every 0.3 m, KLT revisits on the ring images, pose-graph estimates."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from slam_gym.posegraph import chained_poses
+
+LOOP = [(15.3, 4.7), (15.3, 9.3), (4.7, 9.3), (4.7, 4.7)]  # the office corridor ring
+
+
+def drive_corridor_loop(env, steps):
+    """A test-side waypoint follower on the true pose (the SLAM never sees it)."""
+    obs, info = env.reset(seed=0)
+    k, infos = 0, []
+    for _ in range(steps):
+        x, y, th = info["true_pose"]
+        gx, gy = LOOP[k % 4]
+        if math.hypot(gx - x, gy - y) < 0.3:
+            k += 1
+            gx, gy = LOOP[k % 4]
+        err = math.remainder(math.atan2(gy - y, gx - x) - th, 2 * math.pi)
+        turn, fwd = float(np.clip(2 * err, -1, 1)), max(0.0, 1 - abs(err))
+        obs, _, _, _, info = env.step(np.clip([fwd - turn / 2, fwd + turn / 2], -1, 1).astype(np.float32))
+        infos.append(info)
+    return infos
+
+
+@pytest.fixture(scope="module", params=["batch", "iekf", "spring"])
+def loop_run(request):
+    env = gym.make("ScoutSLAM-v0", slam="appearance", estimator=request.param, max_episode_steps=5000,
+                   encoder_noise_deg_s=40.0)
+    infos = drive_corridor_loop(env, 1700)
+    yield request.param, env.unwrapped, infos
+    env.close()
+
+
+def test_revisits_are_found_and_none_is_false(loop_run):
+    _, env, infos = loop_run
+    slam = env._estimator._slam
+    assert len(slam.revisits) >= 10
+    assert sum(i["n_false_associations"] for i in infos) == 0
+    assert infos[-1]["n_features"] == len(slam.landmark_nodes) > 0
+
+
+def test_nodes_are_spaced_by_odometric_travel(loop_run):
+    _, env, _ = loop_run
+    slam = env._estimator._slam
+    travel = np.array([np.hypot(*z[:2]) for _, _, z, _ in slam.odometry_edges])
+    # 0.3 m of travel plus at most one step (2.5 cm); at corners the chord is shorter than the arc.
+    assert np.all(travel < 0.33) and 0.29 < np.median(travel) < 0.33 and np.all(travel > 0.1)
+
+
+def test_estimate_beats_dead_reckoning_on_the_revisited_places(loop_run):
+    method, env, infos = loop_run
+    est = env._estimator
+    slam = est._slam
+    nodes = slam.landmark_nodes
+    truth = np.array(est._node_truth)[nodes]
+    i, j, z, _ = (np.array(v) for v in zip(*slam.odometry_edges))
+    dead_reckoning = chained_poses(slam.n_nodes, i, j, z, slam.node_poses[0])[nodes, :2]
+    dr_error = np.sqrt(np.mean(np.sum((dead_reckoning - truth) ** 2, axis=1)))
+    map_error = infos[-1]["map_error"]
+    assert map_error == pytest.approx(np.sqrt(np.mean(np.sum((np.array(slam.node_poses)[nodes, :2] - truth) ** 2, 1))))
+    assert map_error < 0.8 * dr_error, (method, map_error, dr_error)
