@@ -1,0 +1,298 @@
+"""Data association for feature CML (Kahn & Mazor 2002, section III-A/B), implementing the tests of
+Neira & Tardos, "Data Association in Stochastic Mapping Using the Joint Compatibility Test",
+IEEE Trans. Robotics and Automation 17(6), 2001:
+
+- unary test on the bar attributes (chi-square on angle and length innovations),
+- individual compatibility (Mahalanobis distance of one range/bearing innovation, chi-square gate),
+- binary test on pairwise geometry (distance between two observed points vs between two features),
+- joint compatibility (Mahalanobis distance of the stacked innovation of a whole hypothesis, with
+  the map's cross-covariances), computed incrementally by extending a Cholesky factor,
+- JCBB: branch and bound over observation -> feature pairings including the null pairing for spurious
+  observations, maximising the number of pairings, tie-broken on the joint Mahalanobis distance,
+- the nearest-neighbour and known-identity baselines.
+
+Everything here is pose-frame algebra on arrays: ``zhat`` (c, 2) are the predicted observations of c
+candidate features, ``S_pred`` (2c, 2c) their joint covariance H P H^T *without* sensor noise, ``R`` the
+2x2 sensor noise. Associations are returned as int arrays with, per observation, the candidate index
+or -1.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.stats import chi2
+
+from .geometry import wrap_angle, wrap_half
+
+
+@lru_cache(maxsize=4096)
+def chi2_threshold(confidence: float, dof: int) -> float:
+    return float(chi2.ppf(confidence, dof))
+
+
+# ---------------------------------------------------------------------------- unary
+def unary_d2(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_var,
+             sigma_angle: float, sigma_length: float, min_length: float, angle_var_extra=0.0):
+    """Chi-square statistic of each (observation, feature) bar pair and its degrees of freedom.
+
+    ``obs_attrs`` (m, 2): observed [bar_angle relative to heading, bar_length].
+    ``pred_angle_rel`` (c,): the feature's world bar angle minus the estimated heading.
+    The bar angle of a (near) zero-length bar is meaningless (a corner), so the angle term is used only
+    when both the observed and the mapped lengths reach ``min_length``; otherwise the test is on the
+    length alone (1 dof). Returns (d2 (m, c), dof (m, c)).
+    """
+    a = np.asarray(obs_attrs, float).reshape(-1, 2)
+    nu_a = wrap_half(a[:, 0:1] - np.asarray(pred_angle_rel, float)[None, :])
+    nu_l = a[:, 1:2] - np.asarray(map_length, float)[None, :]
+    s_a = sigma_angle**2 + np.asarray(map_angle_var, float)[None, :] + angle_var_extra
+    s_l = sigma_length**2 + np.asarray(map_length_var, float)[None, :]
+    use_angle = (a[:, 1:2] >= min_length) & (np.asarray(map_length, float)[None, :] >= min_length)
+    d2 = nu_l**2 / s_l + np.where(use_angle, nu_a**2 / s_a, 0.0)
+    return d2, 1 + use_angle.astype(int)
+
+
+def unary_test(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_var,
+               sigma_angle, sigma_length, min_length, confidence, angle_var_extra=0.0):
+    d2, dof = unary_d2(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_var,
+                       sigma_angle, sigma_length, min_length, angle_var_extra)
+    thr = np.where(dof == 2, chi2_threshold(confidence, 2), chi2_threshold(confidence, 1))
+    return d2 <= thr
+
+
+# ---------------------------------------------------------------------------- individual
+def innovations(z, zhat):
+    """(m, c, 2) innovations z_i - zhat_j, bearing wrapped."""
+    nu = np.asarray(z, float)[:, None, :] - np.asarray(zhat, float)[None, :, :]
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    return nu
+
+
+def individual_d2(z, zhat, S_pred, R):
+    """Individual-compatibility Mahalanobis distances (m, c)."""
+    c = len(zhat)
+    if c == 0 or len(z) == 0:
+        return np.zeros((len(z), c))
+    blocks = np.asarray(S_pred).reshape(c, 2, c, 2)[np.arange(c), :, np.arange(c), :] + np.asarray(R)
+    Sinv = np.linalg.inv(blocks)  # (c, 2, 2)
+    nu = innovations(z, zhat)
+    return np.einsum("mci,cij,mcj->mc", nu, Sinv, nu)
+
+
+def individual_test(z, zhat, S_pred, R, confidence):
+    d2 = individual_d2(z, zhat, S_pred, R)
+    return d2, d2 <= chi2_threshold(confidence, 2)
+
+
+# ---------------------------------------------------------------------------- binary
+def binary_d2(d_obs, var_obs, d_map, var_map):
+    """Binary (pairwise-geometry) statistic, 1 dof: (|p_i - p_k| - |f_j - f_l|)^2 / (sum of variances)."""
+    return (np.asarray(d_obs) - np.asarray(d_map)) ** 2 / (np.asarray(var_obs) + np.asarray(var_map))
+
+
+def point_distance_var(p1, p2, C1, C2, C12=None):
+    """Distance between points (..., 2) and its first-order variance, with optional cross-cov C12."""
+    d = np.asarray(p2) - np.asarray(p1)
+    r = np.sqrt(np.maximum(np.sum(d * d, axis=-1), 1e-18))
+    u = d / r[..., None]
+    C = np.asarray(C1) + np.asarray(C2)
+    if C12 is not None:
+        C = C - C12 - np.swapaxes(C12, -1, -2)
+    return r, np.einsum("...i,...ij,...j->...", u, C, u)
+
+
+# ---------------------------------------------------------------------------- joint
+def joint_d2(z, zhat, S_pred, R, assoc) -> float:
+    """Joint Mahalanobis distance of a hypothesis (direct, non-incremental form)."""
+    assoc = np.asarray(assoc)
+    obs = np.flatnonzero(assoc >= 0)
+    if len(obs) == 0:
+        return 0.0
+    feats = assoc[obs]
+    nu = np.asarray(z, float)[obs] - np.asarray(zhat, float)[feats]
+    nu[:, 1] = wrap_angle(nu[:, 1])
+    rows = np.stack([2 * feats, 2 * feats + 1], axis=1).ravel()
+    S = np.asarray(S_pred)[np.ix_(rows, rows)] + np.kron(np.eye(len(obs)), R)
+    nu = nu.ravel()
+    return float(nu @ np.linalg.solve(S, nu))
+
+
+def joint_test(z, zhat, S_pred, R, assoc, confidence) -> bool:
+    h = int(np.sum(np.asarray(assoc) >= 0))
+    return h == 0 or joint_d2(z, zhat, S_pred, R, assoc) <= chi2_threshold(confidence, 2 * h)
+
+
+@dataclass(frozen=True)
+class JCBBResult:
+    assoc: np.ndarray  # (m,) candidate index or -1
+    n_pairs: int
+    d2: float  # joint Mahalanobis distance of the best hypothesis
+    nodes: int  # search-tree nodes visited
+    complete: bool  # False if max_nodes stopped the search (result = best found so far)
+
+
+def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: int = 50_000,
+         ic_d2=None) -> JCBBResult:
+    """Joint Compatibility Branch and Bound (Neira & Tardos 2001).
+
+    ``compatible`` (m, c) bool: pairings allowed by the unary and individual tests. Observations are
+    processed in the given order; a hypothesis is admissible when every pairing is allowed, no feature
+    is used twice, and every prefix of it that ends with a pairing is jointly compatible (the pruning
+    rule of the algorithm). Among admissible hypotheses the result has the most pairings and, among
+    those, the smallest joint Mahalanobis distance. Joint distances are extended incrementally: adding
+    a pairing appends a 2-row block to the Cholesky factor of the hypothesis' innovation covariance,
+    O(h^2) instead of refactorising O(h^3).
+    """
+    z = np.asarray(z, float).reshape(-1, 2)
+    compatible = np.asarray(compatible, bool)
+    m, c = compatible.shape
+    if m == 0 or c == 0:
+        return JCBBResult(np.full(m, -1, dtype=np.intp), 0, 0.0, 0, True)
+    S_pred = np.asarray(S_pred, float)
+    R = np.asarray(R, float)
+    nu_all = innovations(z, zhat)
+    if ic_d2 is None:
+        ic_d2 = individual_d2(z, zhat, S_pred, R)
+    # Trying the most likely pairing first finds a good "best" early, which is what makes the bound bite.
+    cands = [np.flatnonzero(compatible[i])[np.argsort(ic_d2[i, compatible[i]], kind="stable")] for i in range(m)]
+    thr = np.array([chi2_threshold(confidence, 2 * h) for h in range(1, m + 1)])
+    # Linv is the inverse of the Cholesky factor of the current hypothesis' innovation covariance;
+    # keeping the inverse (not the factor) turns each extension into small matrix products, which
+    # for these tiny blocks is much cheaper than calling a triangular solver per node.
+    Linv = np.zeros((2 * m, 2 * m))
+    w = np.zeros(2 * m)
+    rows = np.zeros(2 * m, dtype=np.intp)
+    cur = np.full(m, -1, dtype=np.intp)
+    used = np.zeros(c, dtype=bool)
+    state = {"n": 0, "d2": 0.0, "assoc": cur.copy(), "nodes": 0, "complete": True}
+
+    def better(n_possible, d2):
+        return n_possible > state["n"] or (n_possible == state["n"] and d2 < state["d2"])
+
+    def rec(i: int, h: int, d2: float) -> None:
+        state["nodes"] += 1
+        if i == m or state["nodes"] > max_nodes:
+            if i < m:
+                state["complete"] = False
+            if better(h, d2):
+                state["n"], state["d2"], state["assoc"] = h, d2, cur.copy()
+            return
+        remaining = m - i
+        r0 = 2 * h
+        if better(h + remaining, d2):
+            Li = Linv[:r0, :r0]
+            for j in cands[i]:
+                if used[j]:
+                    continue
+                C = S_pred[2 * j:2 * j + 2, 2 * j:2 * j + 2] + R
+                nu = nu_all[i, j]
+                if h > 0:
+                    y = Li @ S_pred[rows[:r0], 2 * j:2 * j + 2]  # L^-1 B
+                    sc = C - y.T @ y  # Schur complement: covariance of the new innovation given H
+                    e = nu - y.T @ w[:r0]
+                else:
+                    y = None
+                    sc = C
+                    e = nu
+                a = sc[0, 0]
+                if a <= 0.0:
+                    continue
+                l11 = np.sqrt(a)
+                l21 = sc[1, 0] / l11
+                dd = sc[1, 1] - l21 * l21
+                if dd <= 0.0:
+                    continue
+                l22 = np.sqrt(dd)
+                t1 = e[0] / l11
+                t2 = (e[1] - l21 * t1) / l22
+                d2n = d2 + t1 * t1 + t2 * t2
+                if d2n > thr[h] or not better(h + remaining, d2n):
+                    continue
+                # inverse of the 2x2 lower factor [[l11, 0], [l21, l22]]
+                i11, i22 = 1.0 / l11, 1.0 / l22
+                i21 = -l21 * i11 * i22
+                Linv[r0, r0], Linv[r0, r0 + 1], Linv[r0 + 1, r0], Linv[r0 + 1, r0 + 1] = i11, 0.0, i21, i22
+                if y is not None:
+                    Ls_inv = Linv[r0:r0 + 2, r0:r0 + 2]
+                    Linv[r0:r0 + 2, :r0] = -Ls_inv @ (y.T @ Li)
+                w[r0], w[r0 + 1] = t1, t2
+                rows[r0], rows[r0 + 1] = 2 * j, 2 * j + 1
+                cur[i] = j
+                used[j] = True
+                rec(i + 1, h + 1, d2n)
+                used[j] = False
+                cur[i] = -1
+        if better(h + remaining - 1, d2):
+            rec(i + 1, h, d2)
+
+    rec(0, 0, 0.0)
+    return JCBBResult(state["assoc"], int(state["n"]), float(state["d2"]), int(state["nodes"]), bool(state["complete"]))
+
+
+def exhaustive_jc(z, zhat, S_pred, R, compatible, confidence: float = 0.95) -> JCBBResult:
+    """Reference for tests: enumerate every injective hypothesis (with nulls) and apply the JCBB
+    admissibility rule with direct, non-incremental joint distances. Exponential: tiny inputs only."""
+    compatible = np.asarray(compatible, bool)
+    m, c = compatible.shape
+    best = (0, 0.0, np.full(m, -1, dtype=np.intp))
+    count = 0
+    for combo in itertools.product(range(-1, c), repeat=m):
+        count += 1
+        a = np.array(combo, dtype=np.intp)
+        paired = a[a >= 0]
+        if len(set(paired.tolist())) != len(paired):
+            continue
+        if any(a[i] >= 0 and not compatible[i, a[i]] for i in range(m)):
+            continue
+        ok = True
+        prefix = np.full(m, -1, dtype=np.intp)
+        for i in range(m):
+            if a[i] >= 0:
+                prefix[i] = a[i]
+                if not joint_test(z, zhat, S_pred, R, prefix, confidence):
+                    ok = False
+                    break
+        if not ok:
+            continue
+        h = len(paired)
+        d2 = joint_d2(z, zhat, S_pred, R, a)
+        if h > best[0] or (h == best[0] and d2 < best[1]):
+            best = (h, d2, a)
+    return JCBBResult(best[2], best[0], best[1], count, True)
+
+
+# ---------------------------------------------------------------------------- baselines
+def nearest_neighbour(ic_d2, compatible) -> np.ndarray:
+    """Nearest-neighbour baseline: each observation takes its closest (Mahalanobis) compatible feature,
+    closest pairs first so that a feature is used at most once. No joint test."""
+    ic_d2 = np.asarray(ic_d2, float)
+    m, c = ic_d2.shape
+    assoc = np.full(m, -1, dtype=np.intp)
+    if m == 0 or c == 0:
+        return assoc
+    d = np.where(compatible, ic_d2, np.inf)
+    order = np.argsort(d, axis=None, kind="stable")
+    used_o = np.zeros(m, bool)
+    used_f = np.zeros(c, bool)
+    for flat in order:
+        i, j = divmod(int(flat), c)
+        if not np.isfinite(d[i, j]):
+            break
+        if used_o[i] or used_f[j]:
+            continue
+        assoc[i] = j
+        used_o[i] = True
+        used_f[j] = True
+    return assoc
+
+
+def known_association(known_ids, feature_true_ids) -> np.ndarray:
+    """Known-identity baseline (the paper's original implementation): map index of the feature that
+    carries the same simulator id, or -1 (clutter, id -1, or a feature not mapped yet)."""
+    known_ids = np.asarray(known_ids, dtype=np.int64)
+    feature_true_ids = np.asarray(feature_true_ids, dtype=np.int64)
+    lut = {int(t): k for k, t in enumerate(feature_true_ids) if t >= 0}
+    return np.array([lut.get(int(t), -1) if t >= 0 else -1 for t in known_ids], dtype=np.intp)

@@ -1,0 +1,496 @@
+"""Feature CML orchestrator (Kahn & Mazor 2002, sections II-IV): EKF prediction and batch update,
+data association (JCBB / NN / known ids, Neira & Tardos 2001), kidnap detection and guess-and-proof
+relocation, and feature memory with freshness functions and a cap.
+
+Arrays in, arrays out: the environment calls ``FeatureSLAM.step`` once per simulator step with the
+odometry increment, its covariance and the scan of feature detections. Nothing here knows the world's
+ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
+
+Per step: predict -> if lost: relocation attempt (no map change unless it succeeds) -> associate ->
+kidnap evidence; a suspicious scan is held back (no update, no new features) and kept for relocation;
+after ``kidnap_consecutive`` of them the robot is lost -> otherwise batch update -> bar filters and
+freshness -> drop unconfirmed features (clutter) -> forget (only at the memory limit) -> initialise
+new features from observations far from every mapped feature.
+
+Choices the papers leave open, written down here:
+- New features: an unpaired observation starts a feature only if it is beyond the
+  ``new_feature_confidence`` gate of every mapped feature; closer unpaired observations are
+  ambiguous and dropped. A feature seen once is *tentative* (``StepReport.feature_confirmed`` False)
+  and is removed (not "forgotten") if it misses ``tentative_max_misses`` scans that should have seen
+  it or is not seen again within ``tentative_max_age`` steps: that is how clutter leaves the map.
+- Memory: see ``memory.py`` (features without a freshness function are permanent; the limit is
+  never exceeded, new features are refused when nothing is eligible to forget).
+- Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
+  to the identified features (the paper's remark that ids make relocation trivial).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..validation import choice, flag, integer, number, optional_integer
+from .association import chi2_threshold, jcbb, known_association, nearest_neighbour, unary_test
+from .bars import BarMap
+from .ekf import FeatureEKF
+from .geometry import wrap_angle, wrap_half
+from .memory import FeatureMemory
+from .relocation import (KidnapDetector, MapIndex, RelocationParams, SensorModel, relocate,
+                         relocate_known)
+
+ASSOCIATIONS = ("jcbb", "nn", "known")
+
+
+def _std_triple(name, value, low_open=False):
+    if not isinstance(value, (tuple, list)) or len(value) != 3:
+        raise ValueError(f"{name}={value!r} must be a tuple of 3 standard deviations (x, y, theta)")
+    return tuple(number(f"{name}[{i}]", v, 0.0, low_open=low_open) for i, v in enumerate(value))
+
+
+@dataclass(frozen=True)
+class FeatureSLAMConfig:
+    """Configuration of the feature CML filter. Every field is validated at construction."""
+
+    association: str = "jcbb"  # "jcbb", "nn" or "known"
+    chi2_confidence: float = 0.99  # unary and individual-compatibility gates
+    joint_confidence: float = 0.95  # joint-compatibility gate (JCBB, relocation proof)
+    # An unpaired observation starts a new feature only if it is this far (chi-square confidence of
+    # the individual test) from every mapped feature; in between it is ambiguous and dropped, which
+    # is what keeps the tail of the individual gate from duplicating features.
+    new_feature_confidence: float = 0.99999
+    # Sensor model the filter assumes (the simulator's feature sensor).
+    sigma_bar_angle: float = 0.05  # rad
+    sigma_bar_length: float = 0.02  # m
+    bar_min_length: float = 0.05  # m: below this the bar angle is treated as uninformative (corners)
+    max_range: float = 5.0  # m
+    fov: float = 2.0 * math.pi  # rad, centred on the heading
+    initial_pose_std: tuple = (0.0, 0.0, 0.0)
+    joseph: bool = False  # Joseph-form covariance update (slower, tolerant of suboptimal gains)
+    jcbb_max_nodes: int = 5_000  # bounds the worst case (~tens of ms); the result is then the best found
+    # Clutter: a feature seen once is dropped after this many scans that should have seen it again.
+    tentative_max_misses: int = 3
+    tentative_max_age: int = 30  # steps: a once-seen feature not seen again by then is dropped
+    # Memory (section IV).
+    memory_limit: int | None = None
+    freshness_probability: float = 1.0
+    freshness_tau: float = 200.0  # steps
+    freshness_reinforcement: float = 0.5
+    freshness_threshold: float = 0.2
+    # Kidnap detection and relocation (section III-C).
+    relocation: bool = True
+    kidnap_min_observations: int = 3
+    kidnap_min_expected: int = 3
+    kidnap_max_hit_ratio: float = 0.5
+    kidnap_consecutive: int = 3
+    kidnap_recent_scans: int = 5
+    kidnap_alpha: float = 0.01  # binomial tail probability of so few re-detections that counts as suspicious
+    relocation_sample_size: int = 6
+    relocation_max_pairs: int = 10
+    relocation_max_hypotheses: int = 3000
+    relocation_min_support: int = 5
+    relocation_min_inlier_fraction: float = 0.6
+    relocation_ambiguity_margin: int = 2
+    relocation_pose_std: tuple = (0.3, 0.3, 0.15)
+    # Relocation proves hypotheses on the last few held-back scans merged by odometry (1 = the current
+    # scan only, as in the paper): a small robot's scan holds few features, and more of them make a
+    # coincidental match in a large map far less likely.
+    relocation_scans: int = 5
+    relocation_merge_radius: float = 0.15  # m: points of different scans closer than this are one feature
+
+    def __post_init__(self):
+        choice("association", self.association, ASSOCIATIONS)
+        number("chi2_confidence", self.chi2_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        number("joint_confidence", self.joint_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        number("new_feature_confidence", self.new_feature_confidence, 0.0, 1.0, low_open=True, high_open=True)
+        number("sigma_bar_angle", self.sigma_bar_angle, 0.0, low_open=True)
+        number("sigma_bar_length", self.sigma_bar_length, 0.0, low_open=True)
+        number("bar_min_length", self.bar_min_length, 0.0)
+        number("max_range", self.max_range, 0.0, low_open=True)
+        number("fov", self.fov, 0.0, 2.0 * math.pi, low_open=True)
+        object.__setattr__(self, "initial_pose_std", _std_triple("initial_pose_std", self.initial_pose_std))
+        flag("joseph", self.joseph)
+        integer("jcbb_max_nodes", self.jcbb_max_nodes, 1)
+        integer("tentative_max_misses", self.tentative_max_misses, 1)
+        integer("tentative_max_age", self.tentative_max_age, 1)
+        optional_integer("memory_limit", self.memory_limit, 1)
+        number("freshness_probability", self.freshness_probability, 0.0, 1.0)
+        number("freshness_tau", self.freshness_tau, 0.0, low_open=True)
+        number("freshness_reinforcement", self.freshness_reinforcement, 0.0)
+        number("freshness_threshold", self.freshness_threshold, 0.0, 1.0)
+        flag("relocation", self.relocation)
+        integer("kidnap_min_observations", self.kidnap_min_observations, 1)
+        integer("kidnap_min_expected", self.kidnap_min_expected, 1)
+        number("kidnap_max_hit_ratio", self.kidnap_max_hit_ratio, 0.0, 1.0)
+        integer("kidnap_consecutive", self.kidnap_consecutive, 1)
+        integer("kidnap_recent_scans", self.kidnap_recent_scans, 1)
+        number("kidnap_alpha", self.kidnap_alpha, 0.0, 1.0, low_open=True, high_open=True)
+        integer("relocation_sample_size", self.relocation_sample_size, 2)
+        integer("relocation_max_pairs", self.relocation_max_pairs, 1)
+        integer("relocation_max_hypotheses", self.relocation_max_hypotheses, 1)
+        integer("relocation_min_support", self.relocation_min_support, 2)
+        number("relocation_min_inlier_fraction", self.relocation_min_inlier_fraction, 0.0, 1.0)
+        integer("relocation_ambiguity_margin", self.relocation_ambiguity_margin, 0)
+        integer("relocation_scans", self.relocation_scans, 1)
+        number("relocation_merge_radius", self.relocation_merge_radius, 0.0)
+        object.__setattr__(self, "relocation_pose_std",
+                           _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one ``FeatureSLAM.step`` (or ``reset``) produced. Map arrays describe the map *after* the step.
+
+    - ``associations`` (m,): for each observation of this scan, the index (into this report's map
+      arrays) of the existing feature it was paired with, or -1 (spurious, ambiguous, new, or lost).
+    - ``new_feature`` (m,): True where the observation initialised a new feature.
+    - ``observation_handles`` (m,): handle of the feature the observation was paired with or created, -1 otherwise.
+    - ``feature_handles`` (n,): stable integer handle of each mapped feature (never reused), so a
+      caller can follow features across steps and compare them with its ground truth.
+    """
+
+    pose: np.ndarray
+    pose_cov: np.ndarray
+    feature_means: np.ndarray
+    feature_covs: np.ndarray
+    feature_bars: np.ndarray  # (n, 2): world bar angle (mod pi), length
+    feature_handles: np.ndarray
+    feature_confirmed: np.ndarray  # (n,) seen at least twice; a once-seen feature may be clutter
+    associations: np.ndarray
+    new_feature: np.ndarray
+    observation_handles: np.ndarray
+    relocalized: bool = False
+    lost: bool = False
+    kidnap_suspected: bool = False
+    n_forgotten: int = 0
+    forgotten_handles: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    n_rejected: int = 0  # unconfirmed (clutter) features removed this step; not "forgotten"
+    nis: float = 0.0  # normalised innovation squared of this step's batch update
+    n_paired: int = 0
+
+    @property
+    def n_features(self) -> int:
+        return len(self.feature_handles)
+
+
+class FeatureSLAM:
+    """Feature-based EKF CML with JCBB association, relocation and memory decay.
+
+    ``rng`` (np.random.Generator) drives the freshness draws and the relocation sampling, so a run is
+    reproducible from its seed.
+    """
+
+    def __init__(self, config: FeatureSLAMConfig | None = None, rng: np.random.Generator | None = None):
+        self.config = config if config is not None else FeatureSLAMConfig()
+        self.rng = rng if rng is not None else np.random.default_rng()
+        c = self.config
+        self.sensor = SensorModel(c.sigma_bar_angle, c.sigma_bar_length, c.bar_min_length, c.max_range)
+        self.reloc_params = RelocationParams(
+            sample_size=c.relocation_sample_size, max_pairs=c.relocation_max_pairs,
+            max_hypotheses=c.relocation_max_hypotheses, min_support=c.relocation_min_support,
+            min_inlier_fraction=c.relocation_min_inlier_fraction, ambiguity_margin=c.relocation_ambiguity_margin,
+            pose_std=c.relocation_pose_std, confidence=c.joint_confidence)
+        self.reset(np.zeros(3))
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, pose0, rng: np.random.Generator | None = None) -> StepReport:
+        if rng is not None:
+            self.rng = rng
+        c = self.config
+        self.ekf = FeatureEKF(pose0, np.diag(np.square(c.initial_pose_std)), joseph=c.joseph)
+        self.bars = BarMap()
+        self.memory = FeatureMemory(c.memory_limit, c.freshness_probability, c.freshness_tau,
+                                    c.freshness_reinforcement, c.freshness_threshold)
+        self.detector = KidnapDetector(c.kidnap_min_observations, c.kidnap_min_expected, c.kidnap_max_hit_ratio,
+                                       c.kidnap_consecutive, c.kidnap_alpha)
+        self.handles = np.zeros(0, dtype=np.int64)
+        self.true_ids = np.zeros(0, dtype=np.int64)  # only filled with association="known"
+        self.misses = np.zeros(0, dtype=np.int64)
+        self.next_handle = 0
+        self.t = 0
+        self.lost = False
+        self._index: MapIndex | None = None
+        self._scans: list = []  # scans held back while suspicious or lost, for multi-scan relocation
+        return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
+
+    @property
+    def n_features(self) -> int:
+        return self.ekf.n_features
+
+    # ------------------------------------------------------------------ step
+    def step(self, u, Q, z, attrs, R, known_ids=None) -> StepReport:
+        c = self.config
+        self.t += 1
+        self.ekf.predict(u, Q)
+        z = np.asarray(z, float).reshape(-1, 2)
+        attrs = np.asarray(attrs, float).reshape(-1, 2)
+        R = np.asarray(R, float).reshape(2, 2)
+        m = len(z)
+        if known_ids is not None:
+            known_ids = np.asarray(known_ids, dtype=np.int64).reshape(-1)
+        elif c.association == "known":
+            raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
+        none = np.full(m, -1, dtype=np.intp)
+        if self.lost:
+            return self._try_relocate(z, attrs, R, known_ids)
+        if m == 0 or self.n_features == 0:
+            may_be_new = (known_ids >= 0) if c.association == "known" else np.ones(m, bool)
+            return self._finish(z, attrs, R, none, may_be_new, known_ids)
+
+        assoc, may_be_new = self._associate(z, attrs, R, known_ids)
+        suspicious = False
+        if c.relocation:
+            expected = self._expected()
+            hit = np.zeros(self.n_features, bool)
+            hit[assoc[assoc >= 0]] = True
+            n_exp, n_hit = int(expected.sum()), int((expected & hit).sum())
+            suspicious = self.detector.suspicious(m, n_exp, n_hit, int((assoc >= 0).sum()))
+            if not suspicious:
+                self.detector.learn(n_exp, n_hit)
+            if self.detector.update(suspicious):
+                self.lost = True
+                self._index = None
+                return self._try_relocate(z, attrs, R, known_ids)
+        if suspicious:
+            # Hold: a scan that may come from a kidnap must not touch the map.
+            self._buffer_scan(z, attrs)
+            return self._report(none, np.zeros(m, bool), kidnap_suspected=True)
+        self._scans = []
+        return self._finish(z, attrs, R, assoc, may_be_new, known_ids)
+
+    # ------------------------------------------------------------------ association
+    def _associate(self, z, attrs, R, known_ids):
+        """Returns (assoc (m,) map index or -1, may_be_new (m,) bool: far from every mapped feature)."""
+        c = self.config
+        ekf = self.ekf
+        n = ekf.n_features
+        m = len(z)
+        allidx = np.arange(n)
+        zhat, Hr, Hf = ekf.predict_observations(allidx)
+        S_marg = self._marginal_pred_covs(Hr, Hf)
+        blocks = S_marg + R
+        Sinv = np.linalg.inv(blocks)
+        nu = z[:, None, :] - zhat[None, :, :]
+        nu[..., 1] = wrap_angle(nu[..., 1])
+        d2 = np.einsum("mci,cij,mcj->mc", nu, Sinv, nu)
+        ic_ok = d2 <= chi2_threshold(c.chi2_confidence, 2)
+        un = unary_test(attrs, self.bars.angle - ekf.x[2], self.bars.angle_var, self.bars.length,
+                        self.bars.length_var, c.sigma_bar_angle, c.sigma_bar_length, c.bar_min_length,
+                        c.chi2_confidence, angle_var_extra=ekf.P[2, 2])
+        compatible = ic_ok & un
+        if c.association == "known":
+            ka = known_association(known_ids, self.true_ids)
+            ok = ka >= 0
+            # Even true ids are gated: after a kidnap they would drive the filter with huge innovations.
+            ok[ok] = ic_ok[np.flatnonzero(ok), ka[ok]]
+            assoc = np.where(ok, ka, -1)
+            may_be_new = (known_ids >= 0) & (ka < 0)
+            return assoc, may_be_new
+        may_be_new = np.all(d2 > chi2_threshold(c.new_feature_confidence, 2), axis=1)
+        cand = np.flatnonzero(compatible.any(axis=0))
+        rows = np.flatnonzero(compatible.any(axis=1))
+        assoc = np.full(m, -1, dtype=np.intp)
+        if len(cand) == 0:
+            return assoc, may_be_new
+        sub = compatible[np.ix_(rows, cand)]
+        if c.association == "nn":
+            a = nearest_neighbour(d2[np.ix_(rows, cand)], sub)
+        else:
+            S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
+            # Fewest candidates first: the tree narrows early, so the bound prunes more.
+            order = np.argsort(sub.sum(axis=1), kind="stable")
+            res = jcbb(z[rows[order]], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
+                       c.jcbb_max_nodes, d2[np.ix_(rows[order], cand)])
+            a = np.full(len(rows), -1, dtype=np.intp)
+            a[order] = res.assoc
+        paired = a >= 0
+        assoc[rows[paired]] = cand[a[paired]]
+        return assoc, may_be_new
+
+    def _marginal_pred_covs(self, Hr, Hf):
+        """(n, 2, 2) marginal H P H^T of each feature's predicted observation, O(n)."""
+        P = self.ekf.P
+        n = self.ekf.n_features
+        Prr = P[:3, :3]
+        Prf = P[:3, 3:].reshape(3, n, 2).transpose(1, 0, 2)  # (n, 3, 2)
+        Pff = self.ekf.feature_covs()
+        A = np.einsum("nij,jk,nlk->nil", Hr, Prr, Hr)
+        B = np.einsum("nij,njk,nlk->nil", Hr, Prf, Hf)
+        C = np.einsum("nij,njk,nlk->nil", Hf, Pff, Hf)
+        return A + B + B.transpose(0, 2, 1) + C
+
+    def _in_view(self):
+        """Features the map says the sensor should see now (inside range and field of view)."""
+        n = self.ekf.n_features
+        if n == 0:
+            return np.zeros(0, bool)
+        zhat, _, _ = self.ekf.predict_observations(np.arange(n))
+        ok = zhat[:, 0] <= 0.9 * self.config.max_range
+        if self.config.fov < 2.0 * math.pi:
+            ok &= np.abs(zhat[:, 1]) <= 0.45 * self.config.fov
+        return ok
+
+    def _expected(self) -> np.ndarray:
+        """Confirmed features seen in the last few scans that the map says are in view now."""
+        recent = (self.t - self.memory.last_seen) <= self.config.kidnap_recent_scans
+        return recent & self._in_view() & (self.memory.n_seen >= 2)
+
+    # ------------------------------------------------------------------ relocation
+    def _buffer_scan(self, z, attrs) -> None:
+        """Keep a scan that was not used for mapping (suspicious or lost) for multi-scan relocation.
+
+        Points are stored in the dead-reckoned frame (the filter keeps predicting from odometry while
+        lost), which is wrong in absolute terms but right relative to the other buffered scans.
+        """
+        if len(z) == 0:
+            return
+        x, y, th = self.ekf.x[:3]
+        a = th + z[:, 1]
+        pts = np.stack([x + z[:, 0] * np.cos(a), y + z[:, 0] * np.sin(a)], axis=1)
+        self._scans.append((pts, wrap_half(attrs[:, 0] + th), attrs[:, 1].copy()))
+        del self._scans[:-self.config.relocation_scans]
+
+    def _accumulated_scan(self):
+        """The buffered scans, newest first, merged (one point per feature) and expressed as
+        [range, bearing] + bar attributes in the current robot frame."""
+        pts = np.vstack([s[0] for s in reversed(self._scans)])
+        ang = np.concatenate([s[1] for s in reversed(self._scans)])
+        length = np.concatenate([s[2] for s in reversed(self._scans)])
+        keep = []
+        for i in range(len(pts)):
+            if all(np.hypot(*(pts[i] - pts[j])) > self.config.relocation_merge_radius for j in keep):
+                keep.append(i)
+        keep = np.asarray(keep, dtype=np.intp)
+        x, y, th = self.ekf.x[:3]
+        d = pts[keep] - [x, y]
+        z = np.stack([np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - th)], axis=1)
+        attrs = np.stack([wrap_half(ang[keep] - th), length[keep]], axis=1)
+        return z, attrs
+
+    def _try_relocate(self, z, attrs, R, known_ids) -> StepReport:
+        m = len(z)
+        none = np.full(m, -1, dtype=np.intp)
+        if not self.config.relocation or self.n_features < 2 or m == 0:
+            return self._report(none, np.zeros(m, bool), lost=True)
+        if self._index is None:
+            self._index = MapIndex(self.ekf.feature_means, self.ekf.P[3:, 3:], self.bars.angle,
+                                   self.bars.angle_var, self.bars.length, self.bars.length_var)
+        if self.config.association == "known":
+            res = relocate_known(z, known_association(known_ids, self.true_ids), self._index, self.reloc_params)
+        else:
+            self._buffer_scan(z, attrs)
+            z_acc, a_acc = self._accumulated_scan()
+            res = relocate(z_acc, a_acc, R, self._index, self.sensor, self.reloc_params, self.rng)
+        if not res.success:
+            return self._report(none, np.zeros(m, bool), lost=True)
+        self.ekf.reset_pose(res.pose, res.pose_cov)
+        self.lost = False
+        self._index = None
+        self._scans = []
+        self.detector.reset()
+        # The proof may have used earlier scans; the update uses this scan only, associated afresh
+        # at the relocated pose (so no observation is used twice).
+        assoc, _ = self._associate(z, attrs, R, known_ids)
+        paired = assoc >= 0
+        nis = self.ekf.update(assoc[paired], z[paired], R)
+        self._after_update(assoc, z, attrs)
+        return self._report(assoc, np.zeros(m, bool), relocalized=True, nis=nis)
+
+    # ------------------------------------------------------------------ map maintenance
+    def _after_update(self, assoc, z, attrs):
+        paired = np.flatnonzero(assoc >= 0)
+        if len(paired) == 0:
+            return
+        idx = assoc[paired]
+        c = self.config
+        self.bars.update(idx, wrap_half(attrs[paired, 0] + self.ekf.x[2]), c.sigma_bar_angle**2 + self.ekf.P[2, 2],
+                         attrs[paired, 1], c.sigma_bar_length**2)
+        self.memory.observed(idx, self.t)
+        self.misses[idx] = 0
+
+    def _remove(self, idx):
+        idx = np.asarray(idx, dtype=np.intp)
+        self.ekf.remove_features(idx)
+        self.bars.remove(idx)
+        self.memory.remove(idx)
+        keep = np.ones(len(self.handles), bool)
+        keep[idx] = False
+        removed = self.handles[~keep]
+        self.handles = self.handles[keep]
+        self.true_ids = self.true_ids[keep]
+        self.misses = self.misses[keep]
+        remap = np.cumsum(keep) - 1
+        remap[~keep] = -1
+        return removed, remap
+
+    def _finish(self, z, attrs, R, assoc, may_be_new, known_ids) -> StepReport:
+        c = self.config
+        m = len(z)
+        paired = assoc >= 0
+        nis = self.ekf.update(assoc[paired], z[paired], R)
+        self._after_update(assoc, z, attrs)
+        n_paired = int(paired.sum())
+
+        # Clutter that became a feature is never seen again: drop unconfirmed features that were in
+        # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.
+        n_rejected = 0
+        if c.association != "known" and self.n_features:
+            hit = np.zeros(self.n_features, bool)
+            hit[assoc[paired]] = True
+            self.misses[self._in_view() & ~hit] += 1
+            stale = (self.misses >= c.tentative_max_misses) | (self.t - self.memory.last_seen > c.tentative_max_age)
+            bad = np.flatnonzero((self.memory.n_seen == 1) & stale)
+            if len(bad):
+                _, remap = self._remove(bad)
+                assoc = np.where(paired, remap[np.maximum(assoc, 0)], -1)
+                n_rejected = len(bad)
+
+        # New features, nearest first (best conditioned), within the memory limit.
+        new_obs = np.flatnonzero(~paired & may_be_new)
+        new_obs = new_obs[np.argsort(z[new_obs, 0], kind="stable")]
+        forgotten = np.zeros(0, dtype=np.int64)
+        new_mask = np.zeros(m, bool)
+        if len(new_obs):
+            forget, n_admit = self.memory.admit(len(new_obs), self.t, protect=assoc[assoc >= 0])
+            if len(forget):
+                forgotten, remap = self._remove(forget)
+                assoc = np.where(assoc >= 0, remap[np.maximum(assoc, 0)], -1)
+            new_obs = new_obs[:n_admit]
+            if len(new_obs):
+                self.bars.add(wrap_half(attrs[new_obs, 0] + self.ekf.x[2]), c.sigma_bar_angle**2 + self.ekf.P[2, 2],
+                              attrs[new_obs, 1], c.sigma_bar_length**2)
+                new_idx = self.ekf.add_features(z[new_obs], R)
+                self.memory.add(len(new_obs), self.t, self.rng)
+                k = len(new_obs)
+                self.handles = np.concatenate([self.handles, np.arange(self.next_handle, self.next_handle + k)])
+                self.next_handle += k
+                # Ground-truth ids are kept only for the known-id baseline, never used otherwise.
+                tid = known_ids[new_obs] if c.association == "known" else np.full(k, -1)
+                self.true_ids = np.concatenate([self.true_ids, tid.astype(np.int64)])
+                self.misses = np.concatenate([self.misses, np.zeros(k, dtype=np.int64)])
+                new_mask[new_obs] = True
+                assoc_new = np.full(m, -1, dtype=np.intp)
+                assoc_new[new_obs] = new_idx
+                return self._report(assoc, new_mask, nis=nis, forgotten=forgotten, n_rejected=n_rejected,
+                                    created=assoc_new, n_paired=n_paired)
+        return self._report(assoc, new_mask, nis=nis, forgotten=forgotten, n_rejected=n_rejected, n_paired=n_paired)
+
+    # ------------------------------------------------------------------ reporting
+    def _report(self, assoc, new_mask, relocalized=False, lost=None, kidnap_suspected=False, nis=0.0,
+                forgotten=None, n_rejected=0, created=None, n_paired=None) -> StepReport:
+        ekf = self.ekf
+        assoc = np.asarray(assoc, dtype=np.intp)
+        obs_h = np.where(assoc >= 0, self.handles[np.maximum(assoc, 0)] if len(self.handles) else -1, -1)
+        if created is not None:
+            obs_h = np.where(created >= 0, self.handles[np.maximum(created, 0)], obs_h)
+        forgotten = np.zeros(0, dtype=np.int64) if forgotten is None else np.asarray(forgotten, dtype=np.int64)
+        return StepReport(
+            pose=ekf.pose.copy(), pose_cov=ekf.pose_cov.copy(), feature_means=ekf.feature_means.copy(),
+            feature_covs=ekf.feature_covs(), feature_bars=self.bars.as_array(), feature_handles=self.handles.copy(),
+            feature_confirmed=self.memory.n_seen >= 2,
+            associations=assoc, new_feature=np.asarray(new_mask, bool), observation_handles=obs_h.astype(np.int64),
+            relocalized=bool(relocalized), lost=bool(self.lost if lost is None else lost),
+            kidnap_suspected=bool(kidnap_suspected), n_forgotten=len(forgotten), forgotten_handles=forgotten,
+            n_rejected=int(n_rejected), nis=float(nis),
+            n_paired=int((assoc >= 0).sum() if n_paired is None else n_paired))

@@ -1,0 +1,84 @@
+"""Feature memory with freshness functions and a cap (Kahn & Mazor 2002, section IV).
+
+Our reading of the paper:
+- "When a feature is added to our memory, it is assigned a freshness function with probability p."
+  A feature *with* a freshness function can decay and be forgotten. A feature *without* one is
+  permanent: it never decays and is never forgotten. This is what makes the paper's remark hold
+  that "since only a random fraction of features are given freshness functions, the map loses some of
+  its detail, but will retain its general shape": the permanent features keep the shape.
+- Freshness decays with time since the feature was last observed and returns to its peak (1.0) when
+  it is observed again; a feature seen many times "reflects its robustness": its decay time constant
+  grows with the number of observations, tau = tau0 * (1 + reinforcement * (n_seen - 1)).
+  f(t) = exp(-(t - t_last) / tau).
+- Below ``threshold`` a feature is *eligible* for forgetting. Forgetting happens only when the memory
+  limit is reached: when admitting k new features would exceed it, the stalest eligible features
+  (lowest freshness) are forgotten, as many as needed and no more.
+- The limit is never exceeded: if not enough features are eligible, fewer new features are admitted
+  (the caller decides which, e.g. the nearest observations). With p = 0 and a full memory nothing new
+  is ever added; that is the documented consequence of permanent features.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class FeatureMemory:
+    def __init__(self, limit: int | None, freshness_probability: float, tau: float = 200.0,
+                 reinforcement: float = 0.5, threshold: float = 0.2):
+        self.limit = limit
+        self.p = float(freshness_probability)
+        self.tau = float(tau)
+        self.reinforcement = float(reinforcement)
+        self.threshold = float(threshold)
+        self.has_freshness = np.zeros(0, dtype=bool)
+        self.last_seen = np.zeros(0, dtype=np.int64)
+        self.n_seen = np.zeros(0, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.has_freshness)
+
+    def add(self, k: int, step: int, rng: np.random.Generator) -> None:
+        """Register k new features (observed once, at ``step``); draws their freshness functions."""
+        self.has_freshness = np.concatenate([self.has_freshness, rng.random(k) < self.p])
+        self.last_seen = np.concatenate([self.last_seen, np.full(k, step, dtype=np.int64)])
+        self.n_seen = np.concatenate([self.n_seen, np.ones(k, dtype=np.int64)])
+
+    def observed(self, idx, step: int) -> None:
+        idx = np.asarray(idx, dtype=np.intp)
+        self.last_seen[idx] = step
+        self.n_seen[idx] += 1
+
+    def freshness(self, step: int) -> np.ndarray:
+        """Current freshness of every feature; +inf for permanent ones (no freshness function)."""
+        tau = self.tau * (1.0 + self.reinforcement * (self.n_seen - 1))
+        f = np.exp(-(step - self.last_seen) / tau)
+        return np.where(self.has_freshness, f, np.inf)
+
+    def remove(self, idx) -> None:
+        keep = np.ones(len(self), dtype=bool)
+        keep[np.asarray(idx, dtype=np.intp)] = False
+        self.has_freshness = self.has_freshness[keep]
+        self.last_seen = self.last_seen[keep]
+        self.n_seen = self.n_seen[keep]
+
+    def admit(self, k: int, step: int, protect=None) -> tuple[np.ndarray, int]:
+        """Make room for k new features.
+
+        Returns (indices to forget, number of new features that may be added). ``protect``: indices
+        that must not be forgotten now (e.g. features paired in this very scan).
+        """
+        n = len(self)
+        if self.limit is None or n + k <= self.limit:
+            return np.zeros(0, dtype=np.intp), k
+        need = n + k - self.limit
+        f = self.freshness(step)
+        eligible = self.has_freshness & (f < self.threshold)
+        if protect is not None and len(protect):
+            eligible[np.asarray(protect, dtype=np.intp)] = False
+        cand = np.flatnonzero(eligible)
+        cand = cand[np.argsort(f[cand], kind="stable")]
+        forget = np.sort(cand[:need])
+        # If memory was already over the limit (it never is when built through here), admit nothing.
+        admitted = max(0, min(k, self.limit - (n - len(forget))))
+        return forget, admitted

@@ -1,0 +1,322 @@
+"""Kidnap detection and relocation by random-sampling "guess and proof" (Kahn & Mazor 2002,
+section III-C), built on the unary / binary / joint-compatibility tests of Neira & Tardos (2001) and
+in the spirit of RANSAC (Fischler & Bolles 1981).
+
+Guess: from a random subset of p observations, pairs of observations are matched to pairs of map
+features *anywhere in the map* using only pose-free constraints: the unary test on bar length and the
+binary test on the distance between the two points. Each surviving pair of pairings fixes a candidate
+pose (two points determine a 2D rigid transform); the bar angles, which are relative to the heading,
+are checked under that pose. Candidates are scored cheaply by how many of the observations land on a
+compatible feature (a k-d tree query).
+Proof: the best few distinct candidates are refined by least squares on their supporting
+pairings and proved by JCBB over all observations, with the hypothesis pose given a loose covariance
+and the map's own covariance. A candidate is accepted when its jointly compatible support is large
+enough in absolute and relative terms and clearly beats every other distinct candidate (otherwise
+the situation is ambiguous and the search continues on later scans).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.stats import binom
+
+from .association import (chi2_threshold, individual_test, jcbb, point_distance_var, unary_test)
+from .geometry import observe_points, polar_to_local, rigid_fit, wrap_angle, wrap_half
+
+
+@dataclass(frozen=True)
+class RelocationParams:
+    sample_size: int = 6  # p: observations in the guess subset
+    max_pairs: int = 10  # observation pairs turned into hypotheses per scan
+    max_hypotheses: int = 3000
+    min_pair_distance: float = 0.3  # m: closer observation pairs give a badly conditioned heading
+    min_support: int = 5
+    min_inlier_fraction: float = 0.6
+    ambiguity_margin: int = 2
+    n_refine: int = 48  # best cheap-scored hypotheses refitted and re-scored
+    n_proofs: int = 6  # best distinct refined hypotheses proved by JCBB
+    pose_std: tuple = (0.3, 0.3, 0.15)  # loose pose covariance given to the filter on reset
+    # Pose covariance of a hypothesis under proof: it comes from a least-squares fit to >= 4 pairings,
+    # so it is far better than pose_std, and a tight gate keeps the proof's JCBB small.
+    proof_pose_std: tuple = (0.1, 0.1, 0.05)
+    confidence: float = 0.99
+    max_nodes: int = 5000
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    sigma_bar_angle: float
+    sigma_bar_length: float
+    bar_min_length: float
+    max_range: float
+
+
+@dataclass(frozen=True)
+class RelocationResult:
+    success: bool
+    pose: np.ndarray
+    pose_cov: np.ndarray
+    assoc: np.ndarray  # (m,) map index or -1
+    support: int
+    second_support: int
+    n_hypotheses: int
+
+
+class MapIndex:
+    """Pose-free view of the map, built once and reused while the robot is lost (the map is frozen)."""
+
+    def __init__(self, means, P_ff, bar_angle, bar_angle_var, bar_length, bar_length_var):
+        self.means = np.asarray(means, float).reshape(-1, 2)
+        n = len(self.means)
+        self.P_ff = np.asarray(P_ff, float).reshape(2 * n, 2 * n)
+        self.bar_angle = np.asarray(bar_angle, float)
+        self.bar_angle_var = np.asarray(bar_angle_var, float)
+        self.bar_length = np.asarray(bar_length, float)
+        self.bar_length_var = np.asarray(bar_length_var, float)
+        P4 = self.P_ff.reshape(n, 2, n, 2)
+        ar = np.arange(n)
+        self.covs = P4[ar, :, ar, :]
+        self.pos_var = 0.5 * np.trace(self.covs, axis1=1, axis2=2)
+        self.tree = cKDTree(self.means) if n else None
+        if n:
+            Pjl = P4.transpose(0, 2, 1, 3)  # (n, n, 2, 2) cross blocks
+            self.D, self.Dvar = point_distance_var(self.means[:, None, :], self.means[None, :, :],
+                                                   self.covs[:, None], self.covs[None, :], Pjl)
+        else:
+            self.D = self.Dvar = np.zeros((0, 0))
+
+    def __len__(self) -> int:
+        return len(self.means)
+
+
+def _fail(m, n_hyp=0, support=0, second=0) -> RelocationResult:
+    return RelocationResult(False, np.full(3, np.nan), np.full((3, 3), np.nan), np.full(m, -1, dtype=np.intp),
+                            support, second, n_hyp)
+
+
+def prove(pose, z, attrs, R, index: MapIndex, sensor: SensorModel, params: RelocationParams):
+    """JCBB of all observations against the map features near ``pose`` (loose pose covariance)."""
+    m = len(z)
+    P_h = np.diag(np.square(params.proof_pose_std))
+    radius = float(np.max(z[:, 0])) + 3.0 * max(params.proof_pose_std[0], params.proof_pose_std[1]) + 0.5
+    near = np.asarray(index.tree.query_ball_point(pose[:2], radius), dtype=np.intp)
+    if len(near) == 0:
+        return np.full(m, -1, dtype=np.intp), 0
+    near.sort()
+    zhat, Hr, Hf = observe_points(pose, index.means[near])
+    c = len(near)
+    Hr2 = Hr.reshape(2 * c, 3)
+    rows = np.stack([2 * near, 2 * near + 1], axis=1).ravel()
+    Pf = index.P_ff[np.ix_(rows, rows)].reshape(c, 2, c, 2)
+    # H_f P_ff H_f^T block by block (H_f is block diagonal), plus the pose term.
+    S = Hr2 @ P_h @ Hr2.T + np.einsum("aij,ajbk,blk->aibl", Hf, Pf, Hf).reshape(2 * c, 2 * c)
+    S = 0.5 * (S + S.T)
+    ic_d2, ic_ok = individual_test(z, zhat, S, R, params.confidence)
+    un = unary_test(attrs, index.bar_angle[near] - pose[2], index.bar_angle_var[near], index.bar_length[near],
+                    index.bar_length_var[near], sensor.sigma_bar_angle, sensor.sigma_bar_length,
+                    sensor.bar_min_length, params.confidence, angle_var_extra=P_h[2, 2])
+    ok = ic_ok & un
+    order = np.argsort(ok.sum(axis=1), kind="stable")  # fewest candidates first: the bound bites early
+    res = jcbb(z[order], zhat, S, R, ok[order], params.confidence, params.max_nodes, ic_d2[order])
+    a = np.full(m, -1, dtype=np.intp)
+    a[order] = res.assoc
+    assoc = np.where(a >= 0, near[np.maximum(a, 0)], -1)
+    return assoc, res.n_pairs
+
+
+def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: RelocationParams,
+             rng: np.random.Generator) -> RelocationResult:
+    """One guess-and-proof attempt on one scan. Never touches the map."""
+    z = np.asarray(z, float).reshape(-1, 2)
+    attrs = np.asarray(attrs, float).reshape(-1, 2)
+    m, n = len(z), len(index)
+    need = max(params.min_support, 2)
+    if m < need or n < need:
+        return _fail(m)
+    R = np.asarray(R, float)
+    pts, J = polar_to_local(z)
+    C_obs = J @ R @ J.transpose(0, 2, 1)
+    var_obs = 0.5 * np.trace(C_obs, axis1=1, axis2=2)
+    # Unary test that needs no pose: the bar length.
+    s_l = sensor.sigma_bar_length**2 + index.bar_length_var[None, :]
+    len_ok = (attrs[:, 1:2] - index.bar_length[None, :]) ** 2 / s_l <= chi2_threshold(params.confidence, 1)
+    thr1 = chi2_threshold(params.confidence, 1)
+    gate2 = chi2_threshold(params.confidence, 2)
+
+    # ---------------- guess
+    guess = rng.choice(m, size=min(params.sample_size, m), replace=False)
+    pairs = [(i, k) for a, i in enumerate(guess) for k in guess[a + 1:]
+             if np.hypot(*(pts[i] - pts[k])) >= params.min_pair_distance]
+    rng.shuffle(pairs)
+    pairs = pairs[:params.max_pairs]
+    th_l, t_l, sth_l, st_l, mid_l = [], [], [], [], []
+    eye = np.eye(n, dtype=bool)
+    for i, k in pairs:
+        d_o, v_o = point_distance_var(pts[i], pts[k], C_obs[i], C_obs[k])
+        mask = len_ok[i][:, None] & len_ok[k][None, :] & ~eye
+        mask &= (d_o - index.D) ** 2 <= thr1 * (v_o + index.Dvar)
+        j, l = np.nonzero(mask)
+        if len(j) == 0:
+            continue
+        dl = index.means[l] - index.means[j]
+        do = pts[k] - pts[i]
+        th = wrap_angle(np.arctan2(dl[:, 1], dl[:, 0]) - np.arctan2(do[1], do[0]))
+        # Bars are relative to the heading: under each hypothesis they must agree with the map.
+        ok = np.ones(len(j), bool)
+        for o, f in ((i, j), (k, l)):
+            informative = (attrs[o, 1] >= sensor.bar_min_length) & (index.bar_length[f] >= sensor.bar_min_length)
+            nu = wrap_half(attrs[o, 0] - (index.bar_angle[f] - th))
+            s = sensor.sigma_bar_angle**2 + index.bar_angle_var[f]
+            ok &= ~informative | (nu * nu <= thr1 * s)
+        j, l, th = j[ok], l[ok], th[ok]
+        if len(j) == 0:
+            continue
+        c, s = np.cos(th), np.sin(th)
+        mid_o = 0.5 * (pts[i] + pts[k])
+        mid_m = 0.5 * (index.means[j] + index.means[l])
+        t = mid_m - np.stack([c * mid_o[0] - s * mid_o[1], s * mid_o[0] + c * mid_o[1]], axis=1)
+        vpt = var_obs[i] + var_obs[k] + index.pos_var[j] + index.pos_var[l]
+        th_l.append(th)
+        t_l.append(t)
+        sth_l.append(vpt / max(d_o**2, 1e-6))
+        st_l.append(vpt / 4.0)
+        mid_l.append(np.broadcast_to(mid_o, (len(j), 2)))
+    if not th_l:
+        return _fail(m)
+    th = np.concatenate(th_l)
+    t = np.concatenate(t_l)
+    vth = np.concatenate(sth_l)
+    vt = np.concatenate(st_l)
+    mid = np.concatenate(mid_l)
+    n_hyp = len(th)
+    if n_hyp > params.max_hypotheses:
+        sel = rng.choice(n_hyp, size=params.max_hypotheses, replace=False)
+        th, t, vth, vt, mid = th[sel], t[sel], vth[sel], vt[sel], mid[sel]
+
+    # ---------------- cheap scoring of every hypothesis
+    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+    wx = c * pts[None, :, 0] - s * pts[None, :, 1] + t[:, 0:1]
+    wy = s * pts[None, :, 0] + c * pts[None, :, 1] + t[:, 1:2]
+    W = np.stack([wx, wy], axis=-1)  # (H, m, 2)
+    lever2 = np.sum((pts[None, :, :] - mid[:, None, :]) ** 2, axis=-1)
+    var = var_obs[None, :] + vt[:, None] + lever2 * vth[:, None]
+    dist, nn = index.tree.query(W.reshape(-1, 2), k=1)
+    dist = dist.reshape(W.shape[:2])
+    nn = nn.reshape(W.shape[:2])
+    var = var + index.pos_var[nn]
+    inl = (dist**2 <= gate2 * var) & len_ok[np.arange(m)[None, :], nn]
+    support = inl.sum(axis=1)
+
+    # ---------------- refine the most promising: a 2-point pose has a poor heading when the two points
+    # are close, which can hide the true hypothesis behind a lucky wrong one; a least-squares refit on
+    # each candidate's own inliers, re-scored, puts them on an equal footing before the proofs.
+    order = np.argsort(-support, kind="stable")[:params.n_refine]
+    order = order[support[order] >= need]
+    refined = []
+    for h in order:
+        sel = inl[h]
+        pose = rigid_fit(pts[sel], index.means[nn[h, sel]]) if sel.sum() >= 2 else np.array([*t[h], th[h]])
+        c1, s1 = np.cos(pose[2]), np.sin(pose[2])
+        Wr = np.stack([c1 * pts[:, 0] - s1 * pts[:, 1] + pose[0], s1 * pts[:, 0] + c1 * pts[:, 1] + pose[1]], axis=1)
+        d_r, nn_r = index.tree.query(Wr, k=1)
+        ok_r = (d_r**2 <= gate2 * (2.0 * var_obs + 2.0 * index.pos_var[nn_r] + 1e-4)) & len_ok[np.arange(m), nn_r]
+        refined.append((int(ok_r.sum()), pose))
+    refined.sort(key=lambda r: -r[0])
+    chosen = []
+    for sup, pose in refined:
+        if sup < need or len(chosen) >= params.n_proofs:
+            break
+        if any(np.hypot(*(pose[:2] - q[:2])) < 0.5 and abs(wrap_angle(pose[2] - q[2])) < 0.3 for q in chosen):
+            continue
+        chosen.append(pose)
+    proved = []
+    for pose in chosen:
+        assoc, sup = prove(pose, z, attrs, R, index, sensor, params)
+        if sup >= 2:
+            paired = assoc >= 0
+            pose = rigid_fit(pts[paired], index.means[assoc[paired]])
+            assoc, sup = prove(pose, z, attrs, R, index, sensor, params)
+        proved.append((sup, pose, assoc))
+    if not proved:
+        return _fail(m, n_hyp)
+    proved.sort(key=lambda p: -p[0])
+    best_sup, best_pose, best_assoc = proved[0]
+    second = 0
+    for sup, pose, _ in proved[1:]:
+        if np.hypot(*(pose[:2] - best_pose[:2])) > 0.5 or abs(wrap_angle(pose[2] - best_pose[2])) > 0.3:
+            second = max(second, sup)
+    ok = (best_sup >= need and best_sup >= params.min_inlier_fraction * m
+          and best_sup - second >= params.ambiguity_margin)
+    if not ok:
+        return _fail(m, n_hyp, best_sup, second)
+    return RelocationResult(True, best_pose, np.diag(np.square(params.pose_std)), best_assoc, best_sup, second, n_hyp)
+
+
+def relocate_known(z, known_assoc, index: MapIndex, params: RelocationParams) -> RelocationResult:
+    """With simulator identities (association="known") relocation is trivial: fit the pose to the
+    identified features (the paper's remark that ids make the relocation problem trivial)."""
+    z = np.asarray(z, float).reshape(-1, 2)
+    m = len(z)
+    paired = np.asarray(known_assoc) >= 0
+    if paired.sum() < 2:
+        return _fail(m)
+    pts, _ = polar_to_local(z)
+    pose = rigid_fit(pts[paired], index.means[np.asarray(known_assoc)[paired]])
+    return RelocationResult(True, pose, np.diag(np.square(params.pose_std)), np.asarray(known_assoc, dtype=np.intp),
+                            int(paired.sum()), 0, 1)
+
+
+class KidnapDetector:
+    """Decides from the filter's own evidence that the robot is lost.
+
+    Evidence per scan: ``n_expected`` confirmed features, seen in the last few scans, that the map says
+    are in view from the estimated pose; ``n_hit`` of them re-found by association; ``n_paired`` pairings
+    in the scan overall; ``n_obs`` observations. The detector learns the usual re-detection rate
+    p (detection probability, occlusions, gating losses) from scans it trusts. A scan is *suspicious*
+    when the sensor reported enough observations, enough features were expected, the hits are
+    improbably few under Binomial(n_expected, p) (tail probability < ``alpha``) and the scan's pairings
+    overall are at most ``max_hit_ratio * n_expected`` (any jointly compatible set is evidence of
+    being localised). The robot is declared lost after ``consecutive`` suspicious scans in a row (the
+    caller holds map updates meanwhile).
+    """
+
+    def __init__(self, min_observations: int = 3, min_expected: int = 3, max_hit_ratio: float = 0.5,
+                 consecutive: int = 3, alpha: float = 0.01, prior_rate: float = 0.8, memory: float = 0.98):
+        self.min_observations = min_observations
+        self.min_expected = min_expected
+        self.max_hit_ratio = max_hit_ratio
+        self.consecutive = consecutive
+        self.alpha = alpha
+        self.memory = memory
+        self.prior_rate = prior_rate
+        self._hits = prior_rate * 10.0  # a weak prior worth ten expected features
+        self._exp = 10.0
+        self.count = 0
+
+    @property
+    def rate(self) -> float:
+        return float(np.clip(self._hits / self._exp, 0.2, 0.99))
+
+    def suspicious(self, n_obs: int, n_expected: int, n_hit: int, n_paired: int | None = None) -> bool:
+        n_paired = n_hit if n_paired is None else n_paired
+        if n_obs < self.min_observations or n_expected < self.min_expected:
+            return False
+        if n_paired > self.max_hit_ratio * n_expected:
+            return False
+        return float(binom.cdf(n_hit, n_expected, self.rate)) < self.alpha
+
+    def learn(self, n_expected: int, n_hit: int) -> None:
+        """Update the re-detection rate from a scan that was trusted (used for the map update)."""
+        if n_expected > 0:
+            self._hits = self.memory * self._hits + n_hit
+            self._exp = self.memory * self._exp + n_expected
+
+    def update(self, suspicious: bool) -> bool:
+        self.count = self.count + 1 if suspicious else 0
+        return self.count >= self.consecutive
+
+    def reset(self) -> None:
+        self.count = 0

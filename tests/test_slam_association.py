@@ -1,0 +1,194 @@
+"""Unary, individual, binary and joint compatibility; JCBB against nearest neighbour on hand-built
+ambiguous cases and against exhaustive search on small random instances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from slam_gym.slam.association import (binary_d2, chi2_threshold, exhaustive_jc, individual_d2, individual_test,
+                                       jcbb, joint_d2, known_association, nearest_neighbour, point_distance_var,
+                                       unary_test)
+from slam_gym.slam.ekf import FeatureEKF
+from slam_gym.slam.geometry import wrap_angle
+
+R = np.diag([0.01**2, 0.005**2])
+
+
+def test_unary_bar_test():
+    sa, sl, minlen = 0.05, 0.02, 0.05
+    obs = np.array([[0.10, 0.30],   # marker
+                    [1.55, 0.30],   # marker at ~+pi/2: same undirected bar as -pi/2
+                    [0.90, 0.01]])  # corner: its angle means nothing
+    map_rel = np.array([0.12, -1.56, -0.5, 0.12])
+    map_len = np.array([0.30, 0.30, 0.0, 0.50])
+    ok = unary_test(obs, map_rel, np.zeros(4), map_len, np.zeros(4), sa, sl, minlen, 0.99)
+    np.testing.assert_array_equal(ok, [[True, False, False, False],
+                                       [False, True, False, False],
+                                       [False, False, True, False]])
+
+
+def test_individual_compatibility_is_the_mahalanobis_distance():
+    rng = np.random.default_rng(0)
+    zhat = np.array([[2.0, 3.1], [1.0, -0.5]])
+    A = rng.normal(size=(4, 4)) * 0.05
+    S_pred = A @ A.T
+    z = np.array([[2.05, -3.1], [1.2, -0.4]])
+    d2 = individual_d2(z, zhat, S_pred, R)
+    for i in range(2):
+        for j in range(2):
+            nu = z[i] - zhat[j]
+            nu[1] = wrap_angle(nu[1])
+            S = S_pred[2 * j:2 * j + 2, 2 * j:2 * j + 2] + R
+            assert d2[i, j] == pytest.approx(nu @ np.linalg.solve(S, nu))
+    # the first observation is across the +-pi seam from the first feature: a small distance
+    assert d2[0, 0] < chi2.ppf(0.99, 2) * 10 and d2[0, 0] < d2[0, 1]
+
+
+def test_binary_test_distance_and_variance():
+    p1, p2 = np.array([0.0, 0.0]), np.array([3.0, 4.0])
+    C = np.diag([0.01, 0.04])
+    d, v = point_distance_var(p1, p2, C, C)
+    assert d == pytest.approx(5.0)
+    u = np.array([0.6, 0.8])
+    assert v == pytest.approx(2 * u @ C @ u)
+    # full correlation (the same shift for both points) leaves the distance certain
+    d, v = point_distance_var(p1, p2, C, C, C)
+    assert v == pytest.approx(0.0, abs=1e-15)
+    assert binary_d2(5.0, 0.01, 5.25, 0.0) == pytest.approx(6.25)
+
+
+def row_of_features(pose_std=(0.3, 0.3, 0.01)):
+    """Seven features in a row 2 m ahead, 0.5 m apart, a known start and an uncertain pose."""
+    ekf = FeatureEKF([0.0, 0.0, 0.0])
+    ys = np.arange(-1.5, 1.51, 0.5)
+    ekf.x = np.concatenate([[0.0, 0.0, 0.0], np.stack([np.full(7, 2.0), ys], axis=1).ravel()])
+    P = np.zeros((17, 17))
+    P[:3, :3] = np.diag(np.square(pose_std))
+    P[3:, 3:] = 1e-6 * np.eye(14)
+    ekf.P = P
+    return ekf, ys
+
+
+def build_problem(ekf):
+    n = ekf.n_features
+    zhat, Hr, Hf = ekf.predict_observations(np.arange(n))
+    S_pred = ekf.predicted_covariance(np.arange(n), Hr, Hf)
+    return zhat, S_pred
+
+
+def observe_from(true_pose, pts):
+    d = pts - true_pose[:2]
+    return np.stack([np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - true_pose[2])], axis=1)
+
+
+def test_jcbb_finds_the_jointly_compatible_hypothesis_that_nn_misses():
+    """The robot is 0.3 m to the left of its estimate (1 sigma). Every observation then lies closer
+    to the *neighbouring* feature's prediction, so nearest neighbour shifts all pairings by one; the
+    only hypothesis that pairs every observation with a common pose error is the true one. A spurious
+    observation placed right on a prediction is ambiguous individually and must stay unpaired."""
+    ekf, ys = row_of_features()
+    zhat, S_pred = build_problem(ekf)
+    true_pose = np.array([0.0, 0.3, 0.0])
+    z = observe_from(true_pose, np.stack([np.full(7, 2.0), ys], axis=1))
+    spurious = zhat[3] + [0.0, 0.002]  # sits on feature 3's prediction
+    z = np.vstack([z, spurious])
+    truth = np.array([0, 1, 2, 3, 4, 5, 6, -1])
+    d2, ok = individual_test(z, zhat, S_pred, R, 0.99)
+    nn = nearest_neighbour(d2, ok)
+    res = jcbb(z, zhat, S_pred, R, ok, 0.95)
+    np.testing.assert_array_equal(res.assoc, truth)
+    assert res.complete and res.n_pairs == 7
+    assert np.sum(nn != truth) >= 5
+    # NN's hypothesis is not jointly compatible, JCBB's is
+    assert joint_d2(z, zhat, S_pred, R, res.assoc) <= chi2.ppf(0.95, 14)
+    assert joint_d2(z, zhat, S_pred, R, nn) > chi2.ppf(0.95, 2 * np.sum(nn >= 0))
+    assert res.d2 == pytest.approx(joint_d2(z, zhat, S_pred, R, res.assoc))
+
+
+def test_jcbb_rejects_spurious_observations_that_nn_accepts():
+    """Two spurious observations each individually compatible with a feature (within the 0.3 m pose
+    uncertainty) but implying opposite pose errors (one farther, one nearer), plus far clutter. NN
+    pairs both; no two-pairing hypothesis is jointly compatible, so JCBB pairs only one."""
+    ekf, ys = row_of_features()
+    zhat, S_pred = build_problem(ekf)
+    z = np.array([zhat[1] + [0.25, 0.0], zhat[5] + [-0.25, 0.0], [0.5, 2.5], [1.0, -2.8]])
+    d2, ok = individual_test(z, zhat, S_pred, R, 0.99)
+    assert ok[0, 1] and ok[1, 5]
+    nn = nearest_neighbour(d2, ok)
+    assert np.sum(nn >= 0) == 2
+    assert joint_d2(z, zhat, S_pred, R, nn) > chi2.ppf(0.95, 4)
+    res = jcbb(z, zhat, S_pred, R, ok, 0.95)
+    assert res.n_pairs == 1
+    assert exhaustive_jc(z, zhat, S_pred, R, ok, 0.95).n_pairs == 1
+
+
+def random_instance(rng, m, c):
+    n = c
+    ekf = FeatureEKF([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    pts = rng.uniform(-2.0, 2.0, (n, 2)) + [2.5, 0.0]
+    pts = np.array([[np.cos(ekf.x[2]) * p[0] - np.sin(ekf.x[2]) * p[1],
+                     np.sin(ekf.x[2]) * p[0] + np.cos(ekf.x[2]) * p[1]] for p in pts])
+    ekf.x = np.concatenate([ekf.x[:3], pts.ravel()])
+    A = rng.normal(size=(3 + 2 * n, 3 + 2 * n)) * 0.03
+    ekf.P = A @ A.T + np.diag(np.concatenate([[0.3**2, 0.3**2, 0.1**2], np.full(2 * n, 0.01)]))
+    zhat, S_pred = build_problem(ekf)
+    true_pose = rng.multivariate_normal(ekf.x[:3], ekf.P[:3, :3])
+    feats = rng.multivariate_normal(ekf.x, ekf.P)[3:].reshape(n, 2)
+    k = min(m - 1, n)
+    seen = rng.choice(n, size=k, replace=False)
+    z = observe_from(true_pose, feats[seen]) + rng.normal(0, [0.01, 0.005], (k, 2))
+    clutter = zhat[rng.integers(0, n, m - k)] + rng.normal(0, [0.3, 0.15], (m - k, 2))
+    z = np.vstack([z, clutter])
+    z[:, 1] = wrap_angle(z[:, 1])
+    perm = rng.permutation(m)
+    return z[perm], zhat, S_pred
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_jcbb_matches_exhaustive_search(seed):
+    rng = np.random.default_rng(seed)
+    m, c = int(rng.integers(2, 5)), int(rng.integers(2, 5))
+    z, zhat, S_pred = random_instance(rng, m, c)
+    d2, ok = individual_test(z, zhat, S_pred, R, 0.999)
+    ok &= rng.random(ok.shape) < 0.9  # an arbitrary unary mask as well
+    res = jcbb(z, zhat, S_pred, R, ok, 0.95, ic_d2=d2)
+    ref = exhaustive_jc(z, zhat, S_pred, R, ok, 0.95)
+    assert res.complete
+    assert res.n_pairs == ref.n_pairs
+    np.testing.assert_array_equal(res.assoc, ref.assoc)
+    assert res.d2 == pytest.approx(ref.d2, rel=1e-9, abs=1e-12)
+
+
+def test_random_instances_are_not_trivial():
+    """The exhaustive comparison means something only if the instances have ambiguity in them."""
+    ambiguous = 0
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        m, c = int(rng.integers(2, 5)), int(rng.integers(2, 5))
+        z, zhat, S_pred = random_instance(rng, m, c)
+        _, ok = individual_test(z, zhat, S_pred, R, 0.999)
+        ambiguous += int(np.any(ok.sum(axis=1) >= 2))
+    assert ambiguous >= 10
+
+
+def test_jcbb_node_limit_returns_best_so_far():
+    ekf, ys = row_of_features(pose_std=(2.0, 2.0, 0.5))
+    zhat, S_pred = build_problem(ekf)
+    z = observe_from(np.array([0.0, 0.3, 0.0]), np.stack([np.full(7, 2.0), ys], axis=1))
+    _, ok = individual_test(z, zhat, S_pred, R, 0.99)
+    full = jcbb(z, zhat, S_pred, R, ok, 0.95)
+    assert full.complete and full.nodes > 8
+    res = jcbb(z, zhat, S_pred, R, ok, 0.95, max_nodes=5)
+    assert not res.complete
+    assert 1 <= res.n_pairs < 7
+    assert joint_d2(z, zhat, S_pred, R, res.assoc) <= chi2.ppf(0.95, 2 * res.n_pairs)
+
+
+def test_known_association():
+    np.testing.assert_array_equal(known_association([5, -1, 7, 2], [2, 9, 5]), [2, -1, -1, 0])
+
+
+def test_chi2_threshold():
+    assert chi2_threshold(0.95, 2) == pytest.approx(5.991, abs=1e-3)

@@ -1,0 +1,144 @@
+"""Freshness functions, the memory cap and forgetting (paper section IV)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
+from slam_gym.slam.memory import FeatureMemory
+from test_slam_synth import SynthWorld, pose_error, run_loop
+
+
+def test_freshness_decays_resets_and_decays_slower_when_seen_often():
+    mem = FeatureMemory(limit=None, freshness_probability=1.0, tau=10.0, reinforcement=1.0, threshold=0.2)
+    mem.add(2, step=0, rng=np.random.default_rng(0))
+    f5 = mem.freshness(5)
+    assert np.all(f5 < 1.0) and np.allclose(f5[0], f5[1])
+    for s in (1, 2, 3):  # feature 0 is seen three more times
+        mem.observed([0], s)
+    assert mem.freshness(3)[0] == pytest.approx(1.0)  # back to its peak
+    f = mem.freshness(40)
+    # same time since last seen would give the same value without reinforcement; feature 0 decays slower
+    assert f[0] > np.exp(-(40 - 3) / 10.0) > f[1]
+    assert np.all(np.diff([mem.freshness(t)[1] for t in range(0, 50, 5)]) < 0)
+
+
+def test_features_without_freshness_function_are_permanent():
+    mem = FeatureMemory(limit=3, freshness_probability=0.0, tau=1.0)
+    mem.add(3, 0, np.random.default_rng(0))
+    assert np.all(np.isinf(mem.freshness(1000)))
+    forget, admit = mem.admit(2, 1000)
+    assert len(forget) == 0 and admit == 0  # full of permanent features: nothing new fits
+
+
+def test_freshness_probability_is_the_fraction_with_functions():
+    mem = FeatureMemory(limit=None, freshness_probability=0.3)
+    mem.add(4000, 0, np.random.default_rng(1))
+    assert 0.27 < mem.has_freshness.mean() < 0.33
+
+
+def test_admit_forgets_only_at_the_limit_and_only_the_stalest_eligible():
+    mem = FeatureMemory(limit=5, freshness_probability=1.0, tau=10.0, reinforcement=0.0, threshold=0.2)
+    mem.add(5, 0, np.random.default_rng(0))
+    mem.observed([0], 30)
+    mem.observed([1], 25)
+    mem.observed([2], 10)
+    # at step 31: f = exp(-(31 - last)/10): 0 fresh, 1 0.55, 2 0.13, 3 and 4 0.045 (stalest)
+    forget, admit = mem.admit(0, 31)
+    assert len(forget) == 0 and admit == 0
+    forget, admit = mem.admit(2, 31)
+    np.testing.assert_array_equal(forget, [3, 4])
+    assert admit == 2
+    forget, admit = mem.admit(4, 31)  # needs 4, only 3 eligible (2, 3, 4): admit 3
+    np.testing.assert_array_equal(forget, [2, 3, 4])
+    assert admit == 3
+    forget, admit = mem.admit(2, 31, protect=[3])
+    np.testing.assert_array_equal(forget, [2, 4])
+    mem2 = FeatureMemory(limit=None, freshness_probability=1.0)
+    mem2.add(50, 0, np.random.default_rng(0))
+    forget, admit = mem2.admit(100, 10**6)  # no limit: never forget
+    assert len(forget) == 0 and admit == 100
+
+
+@pytest.mark.parametrize("limit,p", [(20, 1.0), (30, 0.5)])
+def test_memory_cap_holds_on_long_runs(limit, p):
+    rng = np.random.default_rng(30)
+    w = SynthWorld(rng, n_features=80, clutter_rate=0.5)
+    cfg = FeatureSLAMConfig(max_range=w.max_range, memory_limit=limit, freshness_probability=p,
+                            freshness_tau=40.0, freshness_threshold=0.3, freshness_reinforcement=0.05)
+    slam = FeatureSLAM(cfg, np.random.default_rng(31))
+    out = run_loop(w, slam, 700)
+    counts = np.array([r.n_features for _, r, _ in out])
+    assert counts.max() <= limit
+    assert counts.max() == limit  # the cap was reached, so the test exercised it
+    forgotten = sum(r.n_forgotten for _, r, _ in out)
+    assert forgotten > 0
+    e = pose_error(out[-1][0], out[-1][1].pose)
+    assert np.hypot(e[0], e[1]) < 0.3
+    if p < 1:
+        assert slam.memory.has_freshness.mean() < 1.0  # some permanent features stay
+
+
+def test_forgetting_marginalises_exactly():
+    """Every removal leaves exactly the marginal: the kept entries of x and the kept sub-block of P."""
+    rng = np.random.default_rng(32)
+    w = SynthWorld(rng, n_features=80, clutter_rate=0.0)
+    cfg = FeatureSLAMConfig(association="known", max_range=w.max_range, memory_limit=25, freshness_tau=30.0,
+                            freshness_threshold=0.4)
+    slam = FeatureSLAM(cfg, np.random.default_rng(33))
+    checks = []
+    pose = w.start_pose()
+    slam.reset(pose)
+    ekf = slam.ekf
+    orig = ekf.remove_features
+
+    def spy(idx):
+        x0, P0 = ekf.x.copy(), ekf.P.copy()
+        orig(idx)
+        keep = np.ones(len(x0), bool)
+        for j in np.asarray(idx):
+            keep[3 + 2 * j:5 + 2 * j] = False
+        np.testing.assert_array_equal(ekf.x, x0[keep])
+        np.testing.assert_array_equal(ekf.P, P0[np.ix_(keep, keep)])
+        checks.append(len(idx))
+
+    ekf.remove_features = spy
+    n_forgotten = 0
+    for t in range(1, 401):
+        u_true = w.loop_increment()
+        u, Q = w.odometry(u_true)
+        pose = w.move(pose, u_true)
+        z, a, ids = w.scan(pose)
+        rep = slam.step(u, Q, z, a, w.R, known_ids=ids)
+        n_forgotten += rep.n_forgotten
+        assert len(slam.true_ids) == rep.n_features == len(slam.memory) == len(slam.bars)
+    assert sum(checks) == n_forgotten > 0
+
+
+def test_map_and_pose_stay_consistent_with_forgetting():
+    """Monte Carlo over independent runs with a memory limit: the averaged pose NEES stays inside its
+    95% interval most of the time and the remaining features' NEES averages near its 2 dof."""
+    runs, steps = 6, 400
+    nees = np.zeros((runs, steps))
+    feat = []
+    forgotten = 0
+    for r in range(runs):
+        w = SynthWorld(np.random.default_rng(100 + r), n_features=80, clutter_rate=0.0, pd=0.85)
+        cfg = FeatureSLAMConfig(association="known", max_range=w.max_range, memory_limit=25, freshness_tau=30.0,
+                                freshness_threshold=0.4, freshness_reinforcement=0.02)
+        slam = FeatureSLAM(cfg, np.random.default_rng(200 + r))
+        out = run_loop(w, slam, steps)
+        forgotten += sum(rep.n_forgotten for _, rep, _ in out)
+        for t, (pose, rep, _) in enumerate(out):
+            e = pose_error(pose, rep.pose)
+            nees[r, t] = e @ np.linalg.solve(rep.pose_cov, e)
+        rep = out[-1][1]
+        err = rep.feature_means - w.features[slam.true_ids]
+        feat.append(np.mean(np.einsum("ni,nij,nj->n", err, np.linalg.inv(rep.feature_covs), err)))
+    assert forgotten > 100
+    anees = nees.mean(axis=0)
+    lo, hi = chi2.ppf(0.025, 3 * runs) / runs, chi2.ppf(0.975, 3 * runs) / runs
+    assert np.mean((anees >= lo) & (anees <= hi)) >= 0.85
+    assert np.mean(feat) <= chi2.ppf(0.99, 2 * runs) / runs

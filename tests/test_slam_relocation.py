@@ -1,0 +1,217 @@
+"""Kidnap detection and guess-and-proof relocation against ground truth on the synthetic world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
+from slam_gym.slam.geometry import wrap_angle, wrap_half
+from slam_gym.slam.relocation import MapIndex, RelocationParams, SensorModel, relocate
+from test_slam_synth import SynthWorld, pose_error, run_loop
+
+DISTINCT = (0.05, 0.02)
+NORMAL = (1.0, 0.3)  # bar noise that swamps the bar: association must rely on geometry
+
+
+def make(seed, bars=DISTINCT, **world_kw):
+    rng = np.random.default_rng(seed)
+    w = SynthWorld(rng, sigma_bar_angle=bars[0], sigma_bar_length=bars[1], **world_kw)
+    cfg = FeatureSLAMConfig(max_range=w.max_range, sigma_bar_angle=bars[0], sigma_bar_length=bars[1])
+    return w, FeatureSLAM(cfg, np.random.default_rng(seed + 1000))
+
+
+def kidnapper(w, seed):
+    krng = np.random.default_rng(seed + 2000)
+
+    def to(t, pose):
+        # somewhere else on the (mapped) loop, at least 2 m away
+        while True:
+            a = krng.uniform(-np.pi, np.pi)
+            p = np.array([w.radius * np.cos(a), w.radius * np.sin(a), wrap_angle(a + np.pi / 2)])
+            if np.hypot(*(p[:2] - pose[:2])) > 2.0:
+                return p
+    return to
+
+
+@pytest.mark.parametrize("seed,bars", [(0, DISTINCT), (1, DISTINCT), (2, NORMAL)])
+def test_relocation_after_kidnaps(seed, bars):
+    w, slam = make(seed, bars, clutter_rate=0.5, pd=0.85)
+    kid = (300, 420)
+    out = run_loop(w, slam, 520, kidnap_at=kid, kidnap_to=kidnapper(w, seed))
+    reports = [r for _, r, _ in out]
+    reloc_steps = [t for t, r in enumerate(reports, 1) if r.relocalized]
+    # one relocation per kidnap, within a few scans of it, none before the first
+    assert len(reloc_steps) == 2, reloc_steps
+    for k, t in zip(kid, reloc_steps):
+        assert k <= t <= k + 8
+        e = pose_error(out[t - 1][0], reports[t - 1].pose)
+        assert np.hypot(e[0], e[1]) < 0.15 and abs(e[2]) < 0.05, e
+    # the map survives: final errors against truth stay small
+    final = out[-1]
+    e = pose_error(final[0], final[1].pose)
+    assert np.hypot(e[0], e[1]) < 0.2
+
+
+def map_error(w, slam):
+    conf = slam.memory.n_seen >= 2
+    means = slam.ekf.feature_means[conf]
+    d = np.linalg.norm(means[:, None, :] - w.features[None, :, :], axis=-1)
+    return np.sqrt(np.mean(np.min(d, axis=1) ** 2))
+
+
+@pytest.mark.parametrize("seed,bars", [(5, DISTINCT), (6, NORMAL)])
+def test_no_relocation_without_kidnap(seed, bars):
+    w, slam = make(seed, bars, clutter_rate=1.0, pd=0.75, odo_frac=(0.1, 0.05, 0.1))
+    out = run_loop(w, slam, 1000)
+    assert not any(r.relocalized or r.lost for _, r, _ in out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(10, 16))
+def test_no_relocation_without_kidnap_long(seed):
+    bars = DISTINCT if seed % 2 else NORMAL
+    w, slam = make(seed, bars, clutter_rate=1.0, pd=0.7, odo_frac=(0.1, 0.05, 0.1))
+    out = run_loop(w, slam, 3000)
+    assert not any(r.relocalized or r.lost for _, r, _ in out)
+
+
+def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
+    """Kidnapped into a region the map has never seen: the filter must notice, stay lost without
+    updating the map, and relocate once carried back to the mapped loop."""
+    rng = np.random.default_rng(7)
+    loop = SynthWorld(rng, n_features=60).features
+    far = np.random.default_rng(8).uniform(-6, 6, (60, 2)) + [40.0, 0.0]
+    w = SynthWorld(rng, features=np.vstack([loop, far]), clutter_rate=0.3, pd=0.85)
+    slam = FeatureSLAM(FeatureSLAMConfig(max_range=w.max_range), np.random.default_rng(9))
+    pose = w.start_pose()
+    slam.reset(pose)
+    snapshot = None
+    events = []
+    for t in range(1, 521):
+        u_true = w.loop_increment()
+        u, Q = w.odometry(u_true)
+        pose = w.move(pose, u_true)
+        if t == 280:
+            pose = pose + [40.0, 0.0, 0.0]  # same motion, in the unmapped region
+        if t == 400:
+            pose = pose - [40.0, 0.0, 0.0]  # carried back
+        z, a, ids = w.scan(pose)
+        rep = slam.step(u, Q, z, a, w.R)
+        if rep.lost and snapshot is None:
+            snapshot = (slam.ekf.x[3:].copy(), slam.ekf.P[3:, 3:].copy(), slam.handles.copy())
+        if rep.lost:
+            np.testing.assert_array_equal(slam.ekf.x[3:], snapshot[0])
+            np.testing.assert_array_equal(slam.ekf.P[3:, 3:], snapshot[1])
+            np.testing.assert_array_equal(slam.handles, snapshot[2])
+        events.append((t, rep.lost, rep.relocalized, pose.copy(), rep.pose.copy()))
+    lost_steps = [t for t, lost, *_ in events if lost]
+    reloc = [(t, tp, ep) for t, _, r, tp, ep in events if r]
+    assert lost_steps and 280 <= lost_steps[0] <= 290
+    assert all(t < 400 + 10 for t in lost_steps)
+    assert len(reloc) == 1 and 400 <= reloc[0][0] <= 410
+    e = pose_error(reloc[0][1], reloc[0][2])
+    assert np.hypot(e[0], e[1]) < 0.15
+
+
+# ------------------------------------------------------------------ the relocate() function itself
+def synthetic_map(rng, n=140, extent=15.0):
+    means = rng.uniform(-extent, extent, (n, 2))
+    P = np.kron(np.eye(n), np.diag([0.02**2, 0.02**2]))
+    corner = rng.random(n) < 0.3
+    length = np.where(corner, 0.0, rng.uniform(0.1, 0.6, n))
+    angle = wrap_half(rng.uniform(-np.pi, np.pi, n))
+    return means, P, angle, length
+
+
+def scan_map(rng, pose, means, angle, length, R, bars, max_range=4.0, n_clutter=2):
+    d = means - pose[:2]
+    r = np.hypot(d[:, 0], d[:, 1])
+    idx = np.flatnonzero(r < max_range)
+    z = np.stack([r[idx], wrap_angle(np.arctan2(d[idx, 1], d[idx, 0]) - pose[2])], axis=1)
+    z += rng.multivariate_normal(np.zeros(2), R, len(idx))
+    a = np.stack([wrap_half(angle[idx] - pose[2] + rng.normal(0, bars[0], len(idx))),
+                  np.maximum(0, length[idx] + rng.normal(0, bars[1], len(idx)))], axis=1)
+    zc = np.stack([rng.uniform(0.2, max_range, n_clutter), rng.uniform(-np.pi, np.pi, n_clutter)], axis=1)
+    ac = np.stack([rng.uniform(-1.5, 1.5, n_clutter), rng.uniform(0, 0.6, n_clutter)], axis=1)
+    truth = np.concatenate([idx, -np.ones(n_clutter, int)])
+    return np.vstack([z, zc]), np.vstack([a, ac]), truth
+
+
+@pytest.mark.parametrize("bars", [DISTINCT, NORMAL])
+def test_relocate_finds_the_pose_anywhere_in_a_140_feature_map(bars):
+    rng = np.random.default_rng(20)
+    means, P, angle, length = synthetic_map(rng)
+    R = np.diag([0.03**2, 0.02**2])
+    index = MapIndex(means, P, angle, np.full(len(means), 0.01**2), length, np.full(len(means), 0.01**2))
+    sensor = SensorModel(bars[0], bars[1], 0.05, 4.0)
+    params = RelocationParams()
+    ok = 0
+    trials = 10
+    for k in range(trials):
+        pose = np.array([*rng.uniform(-12, 12, 2), rng.uniform(-np.pi, np.pi)])
+        z, a, truth = scan_map(rng, pose, means, angle, length, R, bars)
+        res = relocate(z, a, R, index, sensor, params, np.random.default_rng(k))
+        if res.success:
+            e = pose_error(pose, res.pose)
+            assert np.hypot(e[0], e[1]) < 0.1 and abs(e[2]) < 0.05, e  # never a wrong pose
+            paired = res.assoc >= 0
+            assert np.all(res.assoc[paired] == truth[paired])
+            ok += 1
+    assert ok >= 8
+
+
+def test_relocate_refuses_an_ambiguous_symmetric_map():
+    """A square lattice of identical bars looks the same after a 90 degree turn: refuse, don't guess."""
+    g = np.arange(-1.0, 1.01, 1.0)
+    means = np.array([[x, y] for x in g for y in g])
+    n = len(means)
+    P = np.kron(np.eye(n), np.diag([0.01**2, 0.01**2]))
+    angle = np.zeros(n)
+    length = np.zeros(n)
+    R = np.diag([0.01**2, 0.005**2])
+    index = MapIndex(means, P, angle, np.full(n, 1e-4), length, np.full(n, 1e-4))
+    sensor = SensorModel(0.05, 0.02, 0.05, 5.0)
+    pose = np.array([0.0, 0.0, 0.3])
+    d = means - pose[:2]
+    r = np.hypot(d[:, 0], d[:, 1])
+    keep = r > 0.1
+    z = np.stack([r[keep], wrap_angle(np.arctan2(d[keep, 1], d[keep, 0]) - pose[2])], axis=1)
+    a = np.zeros((len(z), 2))
+    res = relocate(z, a, R, index, sensor, RelocationParams(sample_size=8, max_pairs=28), np.random.default_rng(0))
+    assert not res.success
+    assert res.support >= 6 and res.second_support >= res.support - 1
+
+
+def test_relocate_is_reproducible_from_its_generator():
+    rng = np.random.default_rng(21)
+    means, P, angle, length = synthetic_map(rng)
+    R = np.diag([0.03**2, 0.02**2])
+    index = MapIndex(means, P, angle, np.full(len(means), 1e-4), length, np.full(len(means), 1e-4))
+    sensor = SensorModel(*NORMAL, 0.05, 4.0)
+    z, a, _ = scan_map(rng, np.array([1.0, 2.0, 0.5]), means, angle, length, R, NORMAL)
+    r1 = relocate(z, a, R, index, sensor, RelocationParams(), np.random.default_rng(3))
+    r2 = relocate(z, a, R, index, sensor, RelocationParams(), np.random.default_rng(3))
+    assert r1.success == r2.success and r1.n_hypotheses == r2.n_hypotheses
+    np.testing.assert_array_equal(r1.assoc, r2.assoc)
+
+
+@pytest.mark.parametrize("bars", [DISTINCT, NORMAL])
+def test_relocate_never_accepts_a_scan_from_outside_the_map(bars):
+    """Scans of a different random pattern of features: whatever the coincidences, no pose may be
+    accepted (the support, inlier-fraction and ambiguity rules are what prevent it)."""
+    rng = np.random.default_rng(22)
+    means, P, angle, length = synthetic_map(rng)
+    other, _, oangle, olength = synthetic_map(np.random.default_rng(23))
+    R = np.diag([0.03**2, 0.02**2])
+    index = MapIndex(means, P, angle, np.full(len(means), 1e-4), length, np.full(len(means), 1e-4))
+    sensor = SensorModel(bars[0], bars[1], 0.05, 4.0)
+    best = 0
+    for k in range(60):
+        pose = np.array([*rng.uniform(-12, 12, 2), rng.uniform(-np.pi, np.pi)])
+        z, a, _ = scan_map(rng, pose, other, oangle, olength, R, bars)
+        res = relocate(z, a, R, index, sensor, RelocationParams(), np.random.default_rng(k))
+        assert not res.success
+        best = max(best, res.support)
+    if bars is NORMAL:
+        assert best >= 3  # coincidences did occur and were refused
