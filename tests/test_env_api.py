@@ -20,7 +20,7 @@ def _same(a, b):
     return np.array_equal(np.asarray(a), np.asarray(b))
 
 
-@pytest.mark.parametrize("slam", ["odometry", None])
+@pytest.mark.parametrize("slam", ["ekf", "appearance", "odometry", None])
 def test_gymnasium_check_env_passes_without_warnings(slam):
     env = ScoutSLAMEnv(slam=slam)
     with warnings.catch_warnings():
@@ -59,10 +59,11 @@ def test_registration_is_idempotent_and_module_qualified_id_works():
     env.close()
 
 
-def test_same_seed_same_actions_identical_and_different_seed_differs(make_env):
+@pytest.mark.parametrize("slam", ["odometry", "ekf", "appearance"])
+def test_same_seed_same_actions_identical_and_different_seed_differs(make_env, slam):
     runs = []
     for seed in (7, 7, 8):
-        env = make_env(clutter_rate=0.5)
+        env = make_env(clutter_rate=0.5, slam=slam)
         obs, info = env.reset(seed=seed)
         runs.append([(obs, 0.0, info)] + drive(env, 300, seed=1))
     for (o1, r1, i1), (o2, r2, i2) in zip(runs[0], runs[1]):
@@ -81,9 +82,10 @@ def test_truncates_at_max_episode_steps(make_env):
     assert [direct.step(np.zeros(2))[3] for _ in range(3)] == [False, False, True]
 
 
+@pytest.mark.parametrize("slam", ["odometry", "ekf", "appearance"])
 @pytest.mark.parametrize("how", ["pickle", "deepcopy"])
-def test_copies_mid_episode_continue_identically(how, make_env):
-    env = make_env(clutter_rate=0.5)
+def test_copies_mid_episode_continue_identically(how, slam, make_env):
+    env = make_env(clutter_rate=0.5, slam=slam)
     env.reset(seed=3)
     drive(env, 40, seed=2)
     clone = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)

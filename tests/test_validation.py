@@ -46,15 +46,12 @@ def test_gym_make_passes_keywords_through_to_validation():
     assert "encoder_noise_deg_s" in KEYWORDS and "feature_distinctiveness" in KEYWORDS
 
 
-def test_unfinished_slam_modes_raise_a_clear_error_until_they_exist():
-    from slam_gym.envs import estimators
-
-    for mode in ("ekf", "appearance"):
-        if mode in estimators.AVAILABLE_MODES:
-            continue
-        env = ScoutSLAMEnv(slam=mode)
-        with pytest.raises(NotImplementedError, match=mode):
-            env.reset(seed=0)
+def test_every_slam_mode_builds_and_steps():
+    for mode in ("ekf", "appearance", "odometry", None):
+        env = ScoutSLAMEnv(slam=mode, camera_shape=(36, 64))
+        env.reset(seed=0)
+        _, _, _, _, info = env.step(np.full(2, 0.5))
+        assert np.isfinite(info["pose_error"]), mode
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ import numpy as np
 
 from slam_gym.odometry import DeadReckoning
 
-AVAILABLE_MODES = (None, "odometry", "appearance")
+AVAILABLE_MODES = (None, "odometry", "ekf", "appearance")
 
 
 @dataclass
@@ -72,6 +72,73 @@ class OdometryEstimator:
         return MapView.empty()
 
 
+class FeatureEstimator:
+    """``slam="ekf"``: the first paper's feature CML (``slam_gym.slam.FeatureSLAM``).
+
+    The adapter remembers, for each feature handle, the true identity of the observation that
+    created it (-1 for clutter); a pairing of an observation with a feature of another identity is
+    a false association. ``map_error`` runs over confirmed features (seen at least twice) whose
+    origin is a true feature; a confirmed clutter-born feature has no true position (NaN row).
+    """
+
+    def __init__(self, configs, rng: np.random.Generator):
+        from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
+
+        sensor = configs.sensor
+        sigma_angle, sigma_length = sensor.bar_sigmas
+        self._known = configs.slam.association == "known"
+        self._r = sensor.measurement_covariance
+        self._slam = FeatureSLAM(
+            FeatureSLAMConfig(
+                association=configs.slam.association,
+                memory_limit=configs.slam.memory_limit,
+                freshness_probability=configs.slam.freshness_probability,
+                sigma_bar_angle=sigma_angle,
+                sigma_bar_length=sigma_length,
+                max_range=sensor.max_range,
+                fov=math.radians(sensor.fov_deg),
+            ),
+            rng,
+        )
+        self._features = None
+
+    def bind(self, true_feature_positions: np.ndarray) -> None:
+        """Ground truth for the map view (the world's feature positions)."""
+        self._features = true_feature_positions
+
+    def reset(self, pose, image, true_pose) -> EstimatorOutput:
+        self._origin: dict[int, int] = {}
+        self._report = self._slam.reset(pose)
+        return EstimatorOutput(self._report.pose.copy(), self._report.pose_cov.copy())
+
+    def step(self, motion, rows, true_ids, image, true_pose) -> EstimatorOutput:
+        report = self._slam.step(
+            motion.odometry, motion.covariance, rows[:, :2], rows[:, 2:], self._r,
+            known_ids=true_ids if self._known else None,
+        )
+        self._report = report
+        handles = report.observation_handles
+        for k in np.flatnonzero(report.new_feature):
+            self._origin[int(handles[k])] = int(true_ids[k])
+        paired = np.flatnonzero(report.associations >= 0)
+        false = sum(
+            1 for k in paired
+            if true_ids[k] < 0 or self._origin.get(int(handles[k]), -2) != int(true_ids[k])
+        )
+        return EstimatorOutput(
+            report.pose.copy(), report.pose_cov.copy(), n_false_associations=int(false),
+            relocalized=bool(report.relocalized), n_forgotten=int(report.n_forgotten),
+        )
+
+    def map(self) -> MapView:
+        r = self._report
+        keep = r.feature_confirmed
+        origin = np.array([self._origin.get(int(h), -1) for h in r.feature_handles[keep]], dtype=np.intp)
+        truth = np.full((len(origin), 2), np.nan)
+        truth[origin >= 0] = self._features[origin[origin >= 0]]
+        return MapView(r.feature_means[keep], r.feature_covs[keep], truth)
+
+
 class AppearanceEstimator:
     """``slam="appearance"``: place nodes, the KLT place sensor and a pose-graph estimator.
 
@@ -124,6 +191,8 @@ def make_estimator(configs, rng: np.random.Generator):
         return OracleEstimator()
     if mode == "odometry":
         return OdometryEstimator()
+    if mode == "ekf":
+        return FeatureEstimator(configs, rng)
     if mode == "appearance":
         return AppearanceEstimator(configs)
     raise NotImplementedError(

@@ -156,6 +156,8 @@ class ScoutSLAMEnv(gym.Env):
         self._n_reachable = max(int(self._reachable_flat.sum()), 1)
         self._coverage_steps = np.arange(0.0, cfg.sensor.max_range, _COVERAGE_SAMPLE_SPACING)
         self._estimator = make_estimator(cfg, self._slam_rng)
+        if hasattr(self._estimator, "bind"):
+            self._estimator.bind(self._world.features.positions)
         cast = self._camera.cast(self._robot.pose)
         self._image = self._camera.render(self._robot.pose, cast) if self._needs_image else None
         out = self._estimator.reset(np.array(start, dtype=float), self._image, self._robot.pose)

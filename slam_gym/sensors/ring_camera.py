@@ -29,6 +29,7 @@ PANEL_WIDTH = 0.25
 PANEL_ROWS = 8
 FLOOR_TILE = 0.5
 CEILING_TILE = 0.6
+_TILE_OFFSET = 2000.0  # m; larger than any plane distance (capped at 1e3 m) plus the building
 
 
 @dataclass(frozen=True)
@@ -92,10 +93,13 @@ class RingCamera:
         )
         self.plane_depth = self.plane_distance.astype(np.float32)
         self.inv_tile = np.where(floor, 1.0 / FLOOR_TILE, 1.0 / CEILING_TILE)
+        self.row_reach = (self.plane_distance * self.inv_tile)[:, None]  # in tiles
         self.plane_colours = np.array(  # [floor, ceiling] x [dark, light tile]
             [[(0.35, 0.32, 0.28), (0.55, 0.50, 0.42)], [(0.75, 0.76, 0.78), (0.92, 0.92, 0.88)]],
             dtype=np.float32,
         )
+        self.row_dark = self.plane_colours[self.row_plane, 0][:, None, :]  # (H, 1, 3)
+        self.row_contrast = (self.plane_colours[self.row_plane, 1] - self.plane_colours[self.row_plane, 0])[:, None, :]
 
     def ray_angles(self, theta: float) -> np.ndarray:
         q = self.config.heading_quantum
@@ -134,13 +138,12 @@ class RingCamera:
         Each row meets its plane at one distance (``plane_distance``), so the tile parity is an
         outer product of row distances and column directions.
         """
-        d = self.plane_distance[:, None]
-        x = pose[0] + d * np.cos(angles)[None, :]
-        y = pose[1] + d * np.sin(angles)[None, :]
-        parity = (np.floor(x * self.inv_tile[:, None]) + np.floor(y * self.inv_tile[:, None])).astype(np.intp) & 1
-        return self.plane_colours[self.row_plane[:, None], parity], np.broadcast_to(
-            self.plane_depth[:, None], parity.shape
-        )
+        # Tile indices are offset to stay positive, so truncation is the floor.
+        tx = (pose[0] + _TILE_OFFSET) * self.inv_tile[:, None] + self.row_reach * np.cos(angles)[None, :]
+        ty = (pose[1] + _TILE_OFFSET) * self.inv_tile[:, None] + self.row_reach * np.sin(angles)[None, :]
+        parity = ((tx.astype(np.int32) + ty.astype(np.int32)) & 1).astype(np.float32)
+        rgb = self.row_dark + parity[..., None] * self.row_contrast
+        return rgb, np.broadcast_to(self.plane_depth[:, None], parity.shape)
 
 
 def _wall_texture(wall: np.ndarray, panels: int) -> np.ndarray:
