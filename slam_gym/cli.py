@@ -66,30 +66,16 @@ def demo(args: argparse.Namespace) -> int:
 
 def noise_sweep(args: argparse.Namespace) -> int:
     """The second paper's Fig. 6 and Table I (see ``agents.noise_sweep``)."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
     from agents import noise_sweep as sweep
-    from slam_gym.results_io import append_jsonl, read_jsonl, write_atomic, write_csv
+    from agents.runner import run_tasks
+    from slam_gym.results_io import write_atomic, write_csv
 
     levels = _level_range(args.levels)
-    os.makedirs(args.out, exist_ok=True)
-    stream = os.path.join(args.out, "noise_sweep.jsonl")
-    rows = [r for r in read_jsonl(stream) if r.get("seed") == args.seed]
-    done = {r["path"] for r in rows}
-    todo = [k for k in range(args.paths) if k not in done]
-    if done:
-        print(f"resuming: {len(done)} paths already in {stream}, {len(todo)} to go")
-    progress = Progress(len(todo), "noise-sweep paths")
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(sweep.run_path, k, args.seed, levels) for k in todo]
-        for future in as_completed(futures):
-            for row in future.result():
-                row["seed"] = args.seed
-                append_jsonl(stream, row)
-                rows.append(row)
-            progress.update()
-    rows = [r for r in rows if r["path"] < args.paths and r["noise_deg_s"] in levels]
+    tasks = [({"path": k, "seed": args.seed, "levels": levels}, sweep.run_path,
+              {"index": k, "seed": args.seed, "levels": levels}) for k in range(args.paths)]
+    rows = run_tasks(tasks, os.path.join(args.out, "noise_sweep.jsonl"), ("path", "seed", "levels"),
+                     args.workers, "noise-sweep paths")
     summary = sweep.summarize(rows)
     write_csv(os.path.join(args.out, "noise_sweep.csv"), rows)
     table = {
@@ -113,6 +99,114 @@ def noise_sweep(args: argparse.Namespace) -> int:
         print(f"{method:>7}: {row['complexity']}; {row['mean_seconds_per_solve'] * 1e3:.1f} ms per solve")
     print(f"wrote {args.out}/noise_sweep.csv, summary.json, fig6_noise_sweep.png, fig6_table.md")
     return 0
+
+
+PAPER_TABLE_1 = {"normal": ((-1.30, 20.73), (-0.58, 26.74)), "distinct": ((-0.12, 0.41), (0.09, 0.39))}
+
+
+def relocation(args: argparse.Namespace) -> int:
+    """The first paper's Table 1 (see ``agents.relocation_trials``)."""
+    from agents import relocation_trials as trials
+    from agents.runner import run_tasks
+    from slam_gym.results_io import write_atomic, write_csv
+
+    modes = _choices(args.features, ("distinct", "normal"), "--features")
+    tasks = [({"seed": s, "feature_distinctiveness": m, "memory_limit": args.memory_limit,
+               "kidnaps_per_episode": args.kidnaps}, trials.run_episode,
+              {"seed": s, "feature_distinctiveness": m, "memory_limit": args.memory_limit, "n_kidnaps": args.kidnaps})
+             for m in modes for s in range(args.episodes)]
+    rows = run_tasks(tasks, os.path.join(args.out, "relocation.jsonl"),
+                     ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode"), args.workers,
+                     "relocation episodes")
+    summary = trials.summarize(rows)
+    write_csv(os.path.join(args.out, "relocation.csv"), rows)
+    write_json(os.path.join(args.out, "table1.json"), {"ours": summary, "paper": PAPER_TABLE_1})
+    lines = ["| features | x error (m) | y error (m) | success | kidnaps | paper x | paper y |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for key, row in summary.items():
+        mode = key.split(",")[0]
+        (px, psx), (py, psy) = PAPER_TABLE_1[mode]
+        fmt = lambda m, sd: "n/a" if m is None else f"{m:+.3f} +- {sd:.3f}"  # noqa: E731
+        lines.append(f"| {key} | {fmt(row['error_x_mean'], row['error_x_sd'])} | {fmt(row['error_y_mean'], row['error_y_sd'])}"
+                     f" | {row['success_rate']:.0%} | {row['kidnaps']} | {px:+.2f} +- {psx:.2f} | {py:+.2f} +- {psy:.2f} |")
+    write_atomic(os.path.join(args.out, "table1.md"), "\n".join(lines) + "\n")
+    _plot_relocation(rows, os.path.join(args.out, "table1_errors.png"))
+    print("\n".join(lines))
+    print(f"wrote {args.out}/relocation.csv, table1.json, table1.md, table1_errors.png")
+    return 0
+
+
+def _plot_relocation(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.8, 4.4))
+    for mode, colour in (("distinct", "C0"), ("normal", "C1")):
+        pts = [(r["error_x"], r["error_y"]) for r in rows if r["feature_distinctiveness"] == mode and r["error_x"] is not None]
+        if pts:
+            x, y = zip(*pts)
+            ax.scatter(x, y, s=12, color=colour, label=f"{mode} ({len(pts)})", alpha=0.7)
+    ax.axhline(0, color="0.8", lw=0.8)
+    ax.axvline(0, color="0.8", lw=0.8)
+    ax.set_xlabel("relocation error x (m)")
+    ax.set_ylabel("relocation error y (m)")
+    ax.set_title("Relocation after kidnapping (cf. Table 1)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def memory(args: argparse.Namespace) -> int:
+    """The first paper's Figs. 2-4 (see ``agents.memory_trials``)."""
+    from agents import memory_trials as trials
+    from agents import relocation_trials
+    from agents.runner import run_tasks
+
+    limits = [int(v) for v in args.limits.split(",")] if args.limits else list(trials.MEMORY_LIMITS)
+    configs = limits + [None]
+    tasks = [({"seed": s, "memory_limit": k, "freshness_probability": args.freshness_probability, "laps": args.laps},
+              trials.run_tour,
+              {"seed": s, "memory_limit": k, "freshness_probability": args.freshness_probability, "laps": args.laps})
+             for k in configs for s in range(args.episodes)]
+    rows = run_tasks(tasks, os.path.join(args.out, "memory.jsonl"),
+                     ("seed", "memory_limit", "freshness_probability", "laps"), args.workers, "memory tours")
+    summary = trials.summarize(rows)
+    trials.plot_time(summary, os.path.join(args.out, "fig2_time_vs_memory.png"))
+    # Fig. 3: the maps at three limits, drawn by the environment's renderer.
+    frames = []
+    for k in trials.MAP_LIMITS:
+        row = trials.run_tour(0, k, args.freshness_probability, laps=args.laps, render=True)[0]
+        frames.append(row.pop("frame"))
+    write_png(os.path.join(args.out, "fig3_maps.png"), np.vstack(frames))
+    # Fig. 4: relocation with a limit of 80 vs none.
+    reloc = run_tasks(
+        [({"seed": s, "feature_distinctiveness": "distinct", "memory_limit": k, "kidnaps_per_episode": args.kidnaps},
+          relocation_trials.run_episode, {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps})
+         for k in (80, None) for s in range(args.episodes)],
+        os.path.join(args.out, "fig4_relocation.jsonl"),
+        ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode"), args.workers, "fig. 4 episodes")
+    fig4 = relocation_trials.summarize(reloc)
+    write_json(os.path.join(args.out, "memory_summary.json"), {"fig2_fig3": summary, "fig4": fig4})
+    print("| memory limit | SLAM ms/step | final map error (m) | features | forgotten |")
+    print("| --- | --- | --- | --- | --- |")
+    for key, row in summary.items():
+        print(f"| {key} | {row['slam_ms_mean']['mean']:.2f} | {row['final_map_error']['mean']:.3f} +- "
+              f"{row['final_map_error']['sd']:.3f} | {row['n_features']['mean']:.0f} | {row['n_forgotten']['mean']:.0f} |")
+    for key, row in fig4.items():
+        print(f"fig. 4 {key}: success {row['success_rate']:.0%} of {row['kidnaps']}, x {row['error_x_mean']:+.3f} +- "
+              f"{row['error_x_sd']:.3f}, y {row['error_y_mean']:+.3f} +- {row['error_y_sd']:.3f}")
+    print(f"wrote {args.out}/fig2_time_vs_memory.png, fig3_maps.png, memory_summary.json")
+    return 0
+
+
+def _choices(text: str, allowed: tuple[str, ...], flag: str) -> list[str]:
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in values if v not in allowed]
+    if bad or not values:
+        raise SystemExit(f"{flag} {text!r}: choose from {', '.join(allowed)}")
+    return values
 
 
 def _level_range(text: str) -> list[int]:
@@ -147,6 +241,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/noise_sweep")
     p.set_defaults(func=noise_sweep)
+    p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")
+    p.add_argument("--episodes", type=_positive_int, default=20)
+    p.add_argument("--kidnaps", type=_positive_int, default=5, help="kidnaps per episode")
+    p.add_argument("--features", default="distinct,normal")
+    p.add_argument("--memory-limit", type=_positive_int, default=None)
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--out", default="out/relocation")
+    p.set_defaults(func=relocation)
+    p = sub.add_parser("memory", help="time and map error vs memory limit, maps, relocation with a limit (Figs. 2-4)")
+    p.add_argument("--episodes", type=_positive_int, default=3)
+    p.add_argument("--limits", default=None, help="comma list (default 20,40,...,140)")
+    p.add_argument("--freshness-probability", type=float, default=0.5)
+    p.add_argument("--laps", type=float, default=1.0, help="how much of the office tour each episode drives")
+    p.add_argument("--kidnaps", type=_positive_int, default=5)
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--out", default="out/memory")
+    p.set_defaults(func=memory)
     return parser
 
 

@@ -1,0 +1,110 @@
+"""The first paper's relocation experiment (sec. V, Table 1): kidnap a mapping robot, measure
+where it believes it is when it relocates.
+
+An episode drives the office corridor loop once and a half to map it (``mapping_steps``), then
+kidnaps the robot every ``kidnap_every`` steps to a random point of the mapped corridor with a
+random heading (the plan resumes towards the next corner). For each kidnap the trial records the
+first ``relocalized`` step within ``window`` steps and the signed error of the estimate then (x and
+y, as in Table 1). A kidnap counts as relocated when that error is under ``success_radius``; it is
+missed when no relocation fires in the window, wrong when one fires farther off.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import slam_gym  # noqa: F401
+from agents.policies import PlanFollower
+from agents.routes import CORRIDOR_LOOP, corridor_loop_point
+
+
+def run_episode(
+    seed: int,
+    feature_distinctiveness="distinct",
+    memory_limit: int | None = None,
+    n_kidnaps: int = 5,
+    mapping_steps: int = 1300,
+    kidnap_every: int = 150,
+    window: int = 100,
+    success_radius: float = 0.5,
+    **env_kwargs,
+) -> list[dict]:
+    env = gym.make(
+        "ScoutSLAM-v0",
+        feature_distinctiveness=feature_distinctiveness,
+        memory_limit=memory_limit,
+        observation_keys=("pose_estimate",),
+        max_episode_steps=mapping_steps + n_kidnaps * kidnap_every + 10,
+        **env_kwargs,
+    )
+    base = env.unwrapped
+    policy = PlanFollower(CORRIDOR_LOOP, pose_source="truth")
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng([seed, 7])
+    rows, start = [], time.perf_counter()
+    for _ in range(mapping_steps):
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+    for k in range(n_kidnaps):
+        point, corner = corridor_loop_point(rng)
+        before = info["true_pose"].copy()
+        base.teleport(float(point[0]), float(point[1]), float(rng.uniform(-math.pi, math.pi)))
+        policy.index = corner
+        found = None
+        slam_ms = []
+        for step in range(kidnap_every):
+            t0 = time.perf_counter()
+            obs, _, _, _, info = env.step(policy.act(obs, info))
+            slam_ms.append((time.perf_counter() - t0) * 1e3)
+            if found is None and info["relocalized"] and step < window:
+                est = np.asarray(obs["pose_estimate"], dtype=float)
+                found = (step + 1, est[0] - info["true_pose"][0], est[1] - info["true_pose"][1],
+                         abs(math.remainder(est[2] - info["true_pose"][2], 2 * math.pi)))
+        row = {
+            "seed": seed, "kidnap": k, "feature_distinctiveness": feature_distinctiveness,
+            "memory_limit": memory_limit, "jump_m": float(np.hypot(*(point - before[:2]))),
+            "n_features": info["n_features"], "step_ms": float(np.mean(slam_ms)),
+        }
+        if found is None:
+            row.update(outcome="missed", steps_to_relocate=None, error_x=None, error_y=None, error_theta=None)
+        else:
+            steps, ex, ey, eth = found
+            ok = math.hypot(ex, ey) < success_radius
+            row.update(outcome="relocated" if ok else "wrong", steps_to_relocate=steps,
+                       error_x=float(ex), error_y=float(ey), error_theta=float(eth))
+        row["final_pose_error"] = info["pose_error"]
+        rows.append(row)
+    env.close()
+    for row in rows:
+        row["episode_seconds"] = time.perf_counter() - start
+    return rows
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Table 1: relocation error mean +- SD (x, y) over relocated kidnaps, and the outcome rates."""
+    out = {}
+    for mode in sorted({r["feature_distinctiveness"] for r in rows}, key=str):
+        for limit in sorted({r["memory_limit"] for r in rows}, key=lambda v: (v is None, v or 0)):
+            rs = [r for r in rows if r["feature_distinctiveness"] == mode and r["memory_limit"] == limit]
+            if not rs:
+                continue
+            fired = [r for r in rs if r["outcome"] != "missed"]
+            ok = [r for r in rs if r["outcome"] == "relocated"]
+            ex = np.array([r["error_x"] for r in fired])
+            ey = np.array([r["error_y"] for r in fired])
+            key = f"{mode}" + ("" if limit is None else f", memory_limit={limit}")
+            out[key] = {
+                "kidnaps": len(rs),
+                "success_rate": len(ok) / len(rs),
+                "wrong": sum(r["outcome"] == "wrong" for r in rs),
+                "missed": sum(r["outcome"] == "missed" for r in rs),
+                "error_x_mean": float(ex.mean()) if len(ex) else None,
+                "error_x_sd": float(ex.std()) if len(ex) else None,
+                "error_y_mean": float(ey.mean()) if len(ey) else None,
+                "error_y_sd": float(ey.std()) if len(ey) else None,
+                "mean_steps_to_relocate": float(np.mean([r["steps_to_relocate"] for r in fired])) if fired else None,
+            }
+    return out

@@ -1,0 +1,49 @@
+"""Run independent experiment tasks on a local process pool, appending results as they arrive.
+
+A task is ``(key, function, kwargs)``: ``function(**kwargs)`` returns a list of row dicts, each
+stamped with the task's ``key`` fields. Rows go to a JSON-lines stream one whole line at a time
+(``slam_gym.results_io.append_jsonl``), so an interrupted run loses nothing finished, and a rerun
+skips the tasks whose key is already there: it resumes instead of repeating.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from slam_gym.results_io import Progress, append_jsonl, read_jsonl
+
+
+def task_key(row: dict, fields: tuple[str, ...]) -> tuple:
+    return tuple(_hashable(row.get(f)) for f in fields)
+
+
+def _hashable(value):
+    return tuple(_hashable(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+
+def run_tasks(tasks, stream: str, key_fields: tuple[str, ...], workers: int = 1, label: str = "tasks") -> list[dict]:
+    """Run the tasks not yet in ``stream``; return every row (old and new) of the given tasks."""
+    rows = read_jsonl(stream)
+    done = {task_key(r, key_fields) for r in rows}
+    wanted = {task_key(key, key_fields) for key, _, _ in tasks}
+    todo = [(key, fn, kw) for key, fn, kw in tasks if task_key(key, key_fields) not in done]
+    if len(todo) < len(tasks):
+        print(f"resuming: {len(tasks) - len(todo)} of {len(tasks)} {label} already in {stream}")
+    progress = Progress(len(todo), label)
+
+    def record(key: dict, result: list[dict]) -> None:
+        for row in result:
+            row = {**row, **key}
+            append_jsonl(stream, row)
+            rows.append(row)
+        progress.update()
+
+    if workers <= 1:
+        for key, fn, kw in todo:
+            record(key, fn(**kw))
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(fn, **kw): key for key, fn, kw in todo}
+            for future in as_completed(futures):
+                record(futures[future], future.result())
+    return [r for r in rows if task_key(r, key_fields) in wanted]
