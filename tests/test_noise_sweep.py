@@ -48,7 +48,7 @@ def test_cli_writes_results_and_resumes(tmp_path, capsys):
     with open(out / "noise_sweep.jsonl", "a") as fh:
         fh.write('{"path": 9, "noise')
     assert main(["noise-sweep", "--paths", "1", "--levels", "20,40", "--workers", "1", "--out", str(out)]) == 0
-    assert "resuming: 1 paths" in capsys.readouterr().out
+    assert "resuming: 1 of 1" in capsys.readouterr().out
     assert (out / "noise_sweep.jsonl").read_text().splitlines() == lines
 
 
