@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.policies import PlanFollower
-from slam_gym.odometry import compose, compose_jacobians, increment_covariance, wheel_increment
+from slam_gym.odometry import compose, compose_jacobians, increment_covariance, tangent_covariance, wheel_increment
 from slam_gym.place_recognition import PlaceRecognizer
 from slam_gym.posegraph import PoseGraph, chained_poses, optimize
 
@@ -127,7 +127,7 @@ def noisy_graph(path: RecordedPath, noise_deg_s: float, rng: np.random.Generator
             cov = f_sum @ cov @ f_sum.T + f_u @ increment_covariance(jac, sigma) @ f_u.T
             u_sum = compose(u_sum, u)
         edges_z.append(u_sum)
-        info = np.linalg.inv(cov + np.diag([1e-10, 1e-10, 1e-12]))
+        info = np.linalg.inv(tangent_covariance(u_sum, cov) + np.diag([1e-10, 1e-10, 1e-12]))
         edges_info.append(0.5 * (info + info.T))
     n = len(path.node_truth)
     i, j = np.arange(n - 1), np.arange(1, n)

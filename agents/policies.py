@@ -81,3 +81,154 @@ class PlanFollower:
         turn = float(np.clip(2.0 * error, -1.0, 1.0))
         forward = max(0.0, 1.0 - abs(error))
         return np.clip(np.array([forward - turn / 2, forward + turn / 2]), -1, 1).astype(np.float32)
+
+
+def _steer(x: float, y: float, theta: float, goal) -> np.ndarray:
+    """Proportional heading control towards ``goal``: turn on the spot when facing away."""
+    error = (np.arctan2(goal[1] - y, goal[0] - x) - theta + np.pi) % (2 * np.pi) - np.pi
+    turn = float(np.clip(2.0 * error, -1.0, 1.0))
+    forward = max(0.0, 1.0 - abs(error))
+    return np.clip(np.array([forward - turn / 2, forward + turn / 2]), -1, 1).astype(np.float32)
+
+
+class WallFollower:
+    """Keep a wall on the right at ``distance`` metres, using the ``ranges`` observation.
+
+    ``ranges[k]`` is the distance along heading + 2 pi k / K (right side: k = 3K/4, ahead: k = 0).
+    The rays at -90 and -45 degrees give the wall's angle ``alpha`` and distance; a proportional
+    law on the distance 0.3 m ahead keeps the robot parallel. It turns left on the spot when a wall
+    is ahead, curves right when it has lost the wall, and backs off after a bump.
+    """
+
+    def __init__(self, distance: float = 0.45, gain: float = 1.5):
+        self.distance, self.gain = distance, gain
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self._recover = 0
+
+    def act(self, observation, info: dict) -> np.ndarray:
+        ranges = np.asarray(observation["ranges"], dtype=float)
+        k = len(ranges)
+        if info.get("collision") and self._recover == 0:
+            self._recover = 8  # back off, then turn away from the wall
+        if self._recover > 0:
+            self._recover -= 1
+            return np.array([-0.5, -0.5] if self._recover >= 4 else [-0.5, 0.5], np.float32)
+        ahead = ranges[np.r_[-(k // 16) : k // 16 + 1]].min()
+        if ahead < 0.4:
+            return np.array([-0.4, 0.4], np.float32)  # wall ahead: turn left on the spot
+        # Wall angle and distance from the rays at -90 and -45 degrees (right side).
+        b, a = ranges[(3 * k) // 4], ranges[(7 * k) // 8]
+        if b > 1.5 and a > 2.0:
+            return np.array([0.6, 0.45], np.float32)  # lost the wall: curve right to find it
+        spread = np.pi / 4
+        alpha = np.arctan2(a * np.cos(spread) - b, a * np.sin(spread))
+        lookahead = b * np.cos(alpha) + 0.3 * np.sin(alpha)
+        turn = float(np.clip(self.gain * (self.distance - lookahead), -0.4, 0.4))
+        forward = 0.8 if ahead > 1.0 else 0.5
+        return np.clip(np.array([forward - turn / 2, forward + turn / 2]), -1, 1).astype(np.float32)
+
+
+class FrontierExplorer:
+    """Frontier-based exploration (Yamauchi 1997) planned on the SLAM's pose estimate.
+
+    An occupancy grid in the estimate's frame is filled from the ``ranges`` ring (free along each
+    ray, occupied at its end within ``sensor_range``); frontiers are free cells next to unknown
+    ones. Every ``replan_every`` steps, or when the current path is used up, a breadth-first
+    search over free cells kept ``clearance`` away from obstacles finds the nearest frontier; the
+    robot follows that path with ``_steer`` on ``pose_estimate``. It needs the observation keys
+    ``pose_estimate`` and ``ranges``.
+    """
+
+    def __init__(self, resolution: float = 0.2, sensor_range: float = 3.0, clearance: float = 0.25,
+                 replan_every: int = 25, extent: float = 80.0, seed: int | None = None):
+        self.resolution, self.sensor_range, self.clearance = resolution, sensor_range, clearance
+        self.replan_every, self.extent = replan_every, extent
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        n = int(self.extent / self.resolution)
+        self.grid = np.zeros((n, n), dtype=np.int8)  # 0 unknown, 1 free, 2 occupied
+        self.origin = None
+        self.path: list[np.ndarray] = []
+        self.steps = 0
+        self.backing = 0
+        self.fallback = RandomWalk(seed=seed)
+
+    def _cells(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ij = np.floor((points - self.origin) / self.resolution).astype(np.intp)
+        n = self.grid.shape[0]
+        return np.clip(ij[:, 1], 0, n - 1), np.clip(ij[:, 0], 0, n - 1)
+
+    def _integrate(self, pose: np.ndarray, ranges: np.ndarray) -> None:
+        k = len(ranges)
+        angles = pose[2] + 2 * np.pi * np.arange(k) / k
+        reach = np.minimum(ranges, self.sensor_range)
+        steps = np.arange(0.0, self.sensor_range, self.resolution * 0.5)
+        along = steps[None, :]
+        inside = along < (reach[:, None] - self.resolution * 0.5)
+        pts = pose[:2] + np.stack([np.cos(angles)[:, None] * along, np.sin(angles)[:, None] * along], -1)
+        r, c = self._cells(pts[inside])
+        free = self.grid[r, c] != 2
+        self.grid[r[free], c[free]] = 1
+        hit = ranges < self.sensor_range
+        ends = pose[:2] + np.stack([np.cos(angles[hit]), np.sin(angles[hit])], -1) * ranges[hit, None]
+        r, c = self._cells(ends)
+        self.grid[r, c] = 2
+
+    def _plan(self, pose: np.ndarray) -> list[np.ndarray]:
+        from collections import deque
+
+        from scipy import ndimage
+
+        occupied = self.grid == 2
+        inflate = max(1, int(round(self.clearance / self.resolution)))
+        blocked = ndimage.binary_dilation(occupied, iterations=inflate)
+        free = (self.grid == 1) & ~blocked
+        unknown = self.grid == 0
+        frontier = free & ndimage.binary_dilation(unknown)
+        start = self._cells(pose[None, :2])
+        start = (int(start[0][0]), int(start[1][0]))
+        n = self.grid.shape[0]
+        parent = {start: None}
+        queue = deque([start])
+        min_cells = int(0.6 / self.resolution)
+        goal = None
+        while queue:
+            cell = queue.popleft()
+            if frontier[cell] and abs(cell[0] - start[0]) + abs(cell[1] - start[1]) >= min_cells:
+                goal = cell
+                break
+            r, c = cell
+            for nxt in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                if 0 <= nxt[0] < n and 0 <= nxt[1] < n and nxt not in parent and (free[nxt] or nxt == start):
+                    parent[nxt] = cell
+                    queue.append(nxt)
+        if goal is None:
+            return []
+        cells = []
+        while goal is not None:
+            cells.append(goal)
+            goal = parent[goal]
+        cells = cells[::-1][2::3]
+        return [self.origin + (np.array([c, r]) + 0.5) * self.resolution for r, c in cells]
+
+    def act(self, observation, info: dict) -> np.ndarray:
+        pose = np.asarray(observation["pose_estimate"], dtype=float)
+        if self.origin is None:
+            self.origin = pose[:2] - self.extent / 2
+        self._integrate(pose, np.asarray(observation["ranges"], dtype=float))
+        self.steps += 1
+        if info.get("collision") and self.backing == 0:
+            self.backing, self.path = 4, []
+        if self.backing > 0:
+            self.backing -= 1
+            return np.array([-0.5, -0.5], np.float32)
+        while self.path and np.hypot(*(self.path[0] - pose[:2])) < 0.25:
+            self.path.pop(0)
+        if not self.path or self.steps % self.replan_every == 0:
+            self.path = self._plan(pose)
+        if not self.path:
+            return self.fallback.act(observation, info)
+        return _steer(pose[0], pose[1], pose[2], self.path[0])

@@ -1,8 +1,9 @@
 """The ``slam-gym`` command line (also ``python -m slam_gym``).
 
-``slam-gym demo``: one scripted exploration episode on the default configuration; prints a
-summary and writes the map picture (``map.png``), a ring-camera strip (``ring.png``) and the
-summary (``summary.json``) into ``--out``.
+``slam-gym demo``: one frontier-explorer episode on the default configuration (feature EKF SLAM
+in the office); prints a summary and writes the map picture (``map.png``), a ring-camera strip
+(``ring.png``) and the summary (``summary.json``) into ``--out``. ``relocation``, ``memory`` and
+``noise-sweep`` reproduce the papers' experiments (each writes CSV/JSON and PNG figures).
 """
 
 from __future__ import annotations
@@ -20,16 +21,14 @@ def demo(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
     import slam_gym  # noqa: F401
-    from agents.policies import RandomWalk
-    from slam_gym.envs.estimators import AVAILABLE_MODES
+    from agents.policies import FrontierExplorer
+    from slam_gym.config import OBSERVATION_KEYS
 
-    kwargs = {"render_mode": "rgb_array"}
+    kwargs = {"render_mode": "rgb_array", "observation_keys": OBSERVATION_KEYS + ("ranges",)}
     if args.slam is not None:
         kwargs["slam"] = None if args.slam == "none" else args.slam
-    elif "ekf" not in AVAILABLE_MODES:
-        kwargs["slam"] = "odometry"  # the default SLAM lands with the feature-CML issue
     env = gym.make("ScoutSLAM-v0", max_episode_steps=args.steps, **kwargs)
-    policy = RandomWalk(seed=args.seed)
+    policy = FrontierExplorer(seed=args.seed)
     obs, info = env.reset(seed=args.seed)
     os.makedirs(args.out, exist_ok=True)
     strip, start = [], time.perf_counter()
@@ -228,8 +227,8 @@ def _level_range(text: str) -> list[int]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slam-gym", description="slam_gym: SLAM in the loop of a Gymnasium env")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="one scripted exploration episode; prints a summary, writes a map PNG")
-    p.add_argument("--steps", type=_positive_int, default=1000)
+    p = sub.add_parser("demo", help="one frontier-explorer episode; prints a summary, writes a map PNG")
+    p.add_argument("--steps", type=_positive_int, default=2000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--slam", choices=["ekf", "appearance", "odometry", "none"], default=None)
     p.add_argument("--out", default="out/demo")

@@ -19,6 +19,10 @@ SLAM_MODES = ("ekf", "appearance", "odometry", None)
 ASSOCIATIONS = ("jcbb", "nn", "known")
 ESTIMATORS = ("batch", "iekf", "spring")
 OBSERVATION_KEYS = ("image", "odometry", "pose_estimate", "pose_uncertainty", "features", "features_mask")
+# Keys a user may add: "ranges" is the ring camera's depth (distance to the wall along every
+# ``RANGES_STRIDE``-th column), a coarse 360-degree range ring for obstacle-aware policies.
+OPTIONAL_OBSERVATION_KEYS = ("ranges",)
+RANGES_STRIDE = 4
 RENDER_MODES = (None, "rgb_array", "human")
 
 
@@ -53,7 +57,8 @@ class SlamConfig:
 class EnvConfig:
     """Observation, reward, episode and rendering settings of ``ScoutSLAM-v0``.
 
-    observation_keys: which entries the Dict observation holds (any of ``OBSERVATION_KEYS``).
+    observation_keys: which entries the Dict observation holds (any of ``OBSERVATION_KEYS`` and
+        ``OPTIONAL_OBSERVATION_KEYS``; the default is ``OBSERVATION_KEYS``).
     flatten_observation: give one float32 vector of those keys instead (MLP policies; the image,
         if kept, is scaled to [0, 1]).
     reward_exploration: reward per square metre of newly seen floor; reward_collision: penalty
@@ -76,7 +81,7 @@ class EnvConfig:
         if isinstance(keys, str) or not isinstance(keys, (tuple, list)) or not keys:
             raise ValueError(f"observation_keys={keys!r} must be a non-empty sequence of {OBSERVATION_KEYS}")
         for key in keys:
-            check.choice("observation_keys entry", key, OBSERVATION_KEYS)
+            check.choice("observation_keys entry", key, OBSERVATION_KEYS + OPTIONAL_OBSERVATION_KEYS)
         if len(set(keys)) != len(keys):
             raise ValueError(f"observation_keys={keys!r} repeats a key")
         object.__setattr__(self, "observation_keys", tuple(keys))

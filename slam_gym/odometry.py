@@ -94,3 +94,19 @@ class DeadReckoning:
         self.pose = compose(self.pose, u)
         self.covariance = f_pose @ self.covariance @ f_pose.T + f_u @ q @ f_u.T
         self.covariance = 0.5 * (self.covariance + self.covariance.T)
+
+
+def tangent_covariance(u: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+    """Covariance of an increment ``u`` re-expressed for the right-perturbation residual.
+
+    Pose-graph edges use GTSAM's residual ``Log(Z^-1 X_i^-1 X_j)``: to first order the error lives
+    in the frame at the *end* of the measured increment ``Z = u``, whereas ``covariance`` is on
+    ``[dx, dy, dtheta]`` in the frame at its start. With ``Z Exp(e) ~ u + delta`` the translation
+    part is ``delta_t = R(u_theta) e_t``, so ``cov(e) = A cov(delta) A^T`` with
+    ``A = diag(R(u_theta)^T, 1)``. Without this, a 90-degree turn swaps the along- and
+    across-track uncertainty of the edge.
+    """
+    c, s = np.cos(u[2]), np.sin(u[2])
+    a = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = a @ covariance @ a.T
+    return 0.5 * (out + out.T)

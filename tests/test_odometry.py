@@ -78,3 +78,33 @@ def test_dead_reckoning_covariance_grows_and_matches_monte_carlo():
     finals = np.array(finals)
     mc_cov = np.cov((finals - truth.pose).T)
     np.testing.assert_allclose(np.diag(dr.covariance), np.diag(mc_cov), rtol=0.2)
+
+
+def test_tangent_covariance_matches_the_residual_of_a_turning_segment():
+    """Monte Carlo: the spread of Log(Z^-1 T) over encoder noise equals tangent_covariance(Z, Q)."""
+    from slam_gym.odometry import compose_jacobians, increment_covariance, tangent_covariance
+    from slam_gym.posegraph import se2
+
+    cfg = RobotConfig(encoder_noise_deg_s=60.0)
+    sigma = cfg.sigma_phi
+    true_wheels = np.array([[0.4, 1.25]] * 12)  # a left turn of about 2 rad
+
+    def segment(wheels):
+        total, cov = np.zeros(3), np.zeros((3, 3))
+        for left, right in wheels:
+            u, jac = wheel_increment(left, right, cfg.wheel_radius, cfg.wheel_base)
+            f_total, f_u = compose_jacobians(total, u)
+            cov = f_total @ cov @ f_total.T + f_u @ increment_covariance(jac, sigma) @ f_u.T
+            total = compose(total, u)
+        return total, cov
+
+    truth, _ = segment(true_wheels)
+    rng = np.random.default_rng(0)
+    residuals = []
+    for _ in range(3000):
+        z, _ = segment(true_wheels + rng.normal(0, sigma, true_wheels.shape))
+        residuals.append(se2.log(se2.compose(se2.inverse(z), truth)))
+    empirical = np.cov(np.array(residuals).T)
+    z, cov = segment(true_wheels)
+    np.testing.assert_allclose(tangent_covariance(z, cov), empirical, atol=0.1 * np.abs(empirical).max())
+    assert np.abs(cov - empirical).max() > 0.3 * np.abs(empirical).max()  # the raw one is wrong

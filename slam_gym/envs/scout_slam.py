@@ -27,6 +27,7 @@ A ``Dict`` with the keys chosen by ``observation_keys`` (all by default):
 | pose_uncertainty | Box((3,), float32) | square roots of the pose covariance diagonal |
 | features | Box((4 K,), float32) | K padded scan rows [range, bearing, bar_angle, bar_length] |
 | features_mask | MultiBinary(K) | which rows are real detections |
+| ranges (optional) | Box(0, 40, (W/4,), float32) | ring-camera depth every 4th column, from column 0 |
 
 ``flatten_observation=True`` gives one float32 vector of the same keys instead.
 
@@ -71,7 +72,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from slam_gym.config import Configs, make_configs
+from slam_gym.config import RANGES_STRIDE, Configs, make_configs
 from slam_gym.envs.estimators import make_estimator
 from slam_gym.odometry import wrap_angle
 from slam_gym.robot import Robot
@@ -116,6 +117,7 @@ class ScoutSLAMEnv(gym.Env):
             "pose_uncertainty": spaces.Box(0.0, _POSE_BOUND, (3,), np.float32),
             "features": spaces.Box(feature_low, feature_high, dtype=np.float32),
             "features_mask": spaces.MultiBinary(k),
+            "ranges": spaces.Box(0.0, cfg.camera.max_range, (w // RANGES_STRIDE,), np.float32),
         }
         self._feature_low, self._feature_high = feature_low, feature_high
         return spaces.Dict({key: all_spaces[key] for key in cfg.env.observation_keys})
@@ -159,6 +161,7 @@ class ScoutSLAMEnv(gym.Env):
         if hasattr(self._estimator, "bind"):
             self._estimator.bind(self._world.features.positions)
         cast = self._camera.cast(self._robot.pose)
+        self._ranges = cast[1][::RANGES_STRIDE].astype(np.float32)
         self._image = self._camera.render(self._robot.pose, cast) if self._needs_image else None
         out = self._estimator.reset(np.array(start, dtype=float), self._image, self._robot.pose)
         self._true_path = [self._robot.pose[:2].copy()]
@@ -184,6 +187,7 @@ class ScoutSLAMEnv(gym.Env):
         pose = self._robot.pose
         rows, true_ids = self._sensor.scan(pose, self._sensor_rng)
         cast = self._camera.cast(pose)
+        self._ranges = cast[1][::RANGES_STRIDE].astype(np.float32)
         self._image = self._camera.render(pose, cast) if self._needs_image else None
         t1 = time.perf_counter()
         out = self._estimator.step(motion, rows, true_ids, self._image, pose)
@@ -376,6 +380,7 @@ class ScoutSLAMEnv(gym.Env):
             "pose_uncertainty": _bounded(np.sqrt(np.maximum(np.diag(out.covariance), 0.0)), _POSE_BOUND),
             "features": np.minimum(np.maximum(feats.ravel(), self._feature_low), self._feature_high),
             "features_mask": mask,
+            "ranges": self._ranges,
         }
         obs = {key: values[key] for key in cfg.env.observation_keys}
         if not cfg.env.flatten_observation:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from slam_gym import validation as check
-from slam_gym.odometry import compose, compose_jacobians
+from slam_gym.odometry import compose, compose_jacobians, tangent_covariance
 from slam_gym.place_recognition import PlaceRecognizer, PlaceRecognizerConfig
 from slam_gym.posegraph import PoseGraph, optimize
 
@@ -127,7 +127,8 @@ class AppearanceSLAM:
         node = self.n_nodes
         if node > 0:
             # The motion measurement y_i with covariance P_i (eq. 1); a floor keeps it invertible.
-            info = np.linalg.inv(self._since_cov + np.diag([1e-10, 1e-10, 1e-12]))
+            cov_edge = tangent_covariance(self._since, self._since_cov)  # residual's frame
+            info = np.linalg.inv(cov_edge + np.diag([1e-10, 1e-10, 1e-12]))
             self.odometry_edges.append((node - 1, node, self._since.copy(), 0.5 * (info + info.T)))
         self.node_poses.append(pose)
         self.node_covariances.append(cov)
