@@ -107,4 +107,6 @@ def test_tangent_covariance_matches_the_residual_of_a_turning_segment():
     empirical = np.cov(np.array(residuals).T)
     z, cov = segment(true_wheels)
     np.testing.assert_allclose(tangent_covariance(z, cov), empirical, atol=0.1 * np.abs(empirical).max())
-    assert np.abs(cov - empirical).max() > 0.3 * np.abs(empirical).max()  # the raw one is wrong
+    translation = np.abs(empirical[:2, :2]).max()
+    np.testing.assert_allclose(tangent_covariance(z, cov)[:2, :2], empirical[:2, :2], atol=0.1 * translation)
+    assert np.abs(cov[:2, :2] - empirical[:2, :2]).max() > 0.3 * translation  # the raw one is wrong
