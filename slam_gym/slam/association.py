@@ -6,9 +6,12 @@ IEEE Trans. Robotics and Automation 17(6), 2001:
 - individual compatibility (Mahalanobis distance of one range/bearing innovation, chi-square gate),
 - binary test on pairwise geometry (distance between two observed points vs between two features),
 - joint compatibility (Mahalanobis distance of the stacked innovation of a whole hypothesis, with
-  the map's cross-covariances), computed incrementally by extending a Cholesky factor,
+  the map's cross-covariances), computed incrementally (each pairing conditions the candidates'
+  predicted-observation covariance on it, a rank-2 downdate; ``jcbb_reference`` extends a Cholesky
+  factor instead),
 - JCBB: branch and bound over observation -> feature pairings including the null pairing for spurious
-  observations, maximising the number of pairings, tie-broken on the joint Mahalanobis distance,
+  observations, maximising the number of pairings, tie-broken on the joint Mahalanobis distance, with
+  a shortcut for one-to-one (unambiguous) candidate sets whose full hypothesis is jointly compatible,
 - the nearest-neighbour and known-identity baselines.
 
 Everything here is pose-frame algebra on arrays: ``zhat`` (c, 2) are the predicted observations of c
@@ -20,10 +23,12 @@ or -1.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _dpotrf, dtrtrs as _dtrtrs
 from scipy.stats import chi2
 
 from .geometry import wrap_angle, wrap_half
@@ -57,10 +62,17 @@ def unary_d2(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_va
 
 def unary_test(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_var,
                sigma_angle, sigma_length, min_length, confidence, angle_var_extra=0.0):
-    d2, dof = unary_d2(obs_attrs, pred_angle_rel, map_angle_var, map_length, map_length_var,
-                       sigma_angle, sigma_length, min_length, angle_var_extra)
-    thr = np.where(dof == 2, chi2_threshold(confidence, 2), chi2_threshold(confidence, 1))
-    return d2 <= thr
+    """``unary_d2(...) <= chi2 gate of its dof``, computed without materialising d2 and dof."""
+    a = np.asarray(obs_attrs, float).reshape(-1, 2)
+    ml = np.asarray(map_length, float)
+    nu_a = wrap_half(a[:, 0:1] - np.asarray(pred_angle_rel, float))
+    nu_l = a[:, 1:2] - ml
+    s_a = sigma_angle**2 + np.asarray(map_angle_var, float) + angle_var_extra
+    s_l = sigma_length**2 + np.asarray(map_length_var, float)
+    use_angle = (a[:, 1:2] >= min_length) & (ml >= min_length)
+    d2_len = nu_l**2 / s_l
+    return np.where(use_angle, d2_len + nu_a**2 / s_a <= chi2_threshold(confidence, 2),
+                    d2_len <= chi2_threshold(confidence, 1))
 
 
 # ---------------------------------------------------------------------------- individual
@@ -137,6 +149,166 @@ class JCBBResult:
 def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: int = 50_000,
          ic_d2=None) -> JCBBResult:
     """Joint Compatibility Branch and Bound (Neira & Tardos 2001).
+
+    ``compatible`` (m, c) bool: pairings allowed by the unary and individual tests. Observations are
+    processed in the given order; a hypothesis is admissible when every pairing is allowed, no feature
+    is used twice, and every prefix of it that ends with a pairing is jointly compatible (the pruning
+    rule of the algorithm). Among admissible hypotheses the result has the most pairings and, among
+    those, the smallest joint Mahalanobis distance.
+
+    Same search tree, node count and result as ``jcbb_reference``; two things make it cheaper:
+
+    - Unambiguous scans: when every observation has exactly one allowed feature and every feature
+      exactly one allowed observation, the hypothesis pairing all of them is the only one with m
+      pairings, and JCBB's first descent reaches it (m + 1 nodes). It is therefore the answer as soon
+      as all its prefixes pass the joint test, which one Cholesky factorisation of its innovation
+      covariance checks (the prefix distances are the partial sums of the whitened innovation).
+      Otherwise the full search below runs.
+    - Joint distances are extended incrementally without per-candidate matrix products: the search
+      keeps, per depth, the covariance of all candidate features' predicted observations conditioned
+      on the current hypothesis (Sc) and their conditional mean shift (E). The Schur complement of a
+      candidate pairing (i, j) is then Sc_jj + R and its conditional innovation nu_ij - E_j, so testing
+      a candidate is a few scalar operations (a 2x2 Cholesky), and accepting one is a rank-2 downdate
+      of Sc. This is the same incremental joint Mahalanobis distance as the Cholesky-extension form.
+    """
+    z = np.asarray(z, float).reshape(-1, 2)
+    compatible = np.asarray(compatible, bool)
+    m, c = compatible.shape
+    if m == 0 or c == 0:
+        return JCBBResult(np.full(m, -1, dtype=np.intp), 0, 0.0, 0, True)
+    S_pred = np.asarray(S_pred, float)
+    R = np.asarray(R, float)
+    zhat = np.asarray(zhat, float).reshape(-1, 2)
+    thr_arr, thr = _joint_thresholds(confidence, m)
+
+    row_n = compatible.sum(axis=1)
+    if max_nodes >= m + 1 and row_n.min() == 1 and row_n.max() == 1 and compatible.sum(axis=0).max() <= 1:
+        fast = _jcbb_unambiguous(z, zhat, S_pred, R, compatible, thr_arr)
+        if fast is not None:
+            return fast
+    nu_all = innovations(z, zhat)
+
+    if ic_d2 is None:
+        ic_d2 = individual_d2(z, zhat, S_pred, R)
+    # Trying the most likely pairing first finds a good "best" early, which is what makes the bound bite.
+    cands = [[] for _ in range(m)]
+    ii, jj = np.nonzero(compatible)
+    for i, j, v in zip(ii.tolist(), jj.tolist(), ic_d2[ii, jj].tolist()):
+        cands[i].append((v, j))
+    cands = [[j for _, j in sorted(ci, key=lambda t: t[0])] if len(ci) > 1 else [ci[0][1]] if ci else []
+             for ci in cands]
+    # Per (observation, feature) scalars as Python floats: the tree is walked in Python, where
+    # indexing a list is much cheaper than indexing an array.
+    nu0, nu1 = nu_all[..., 0].tolist(), nu_all[..., 1].tolist()
+    r00, r10, r11 = float(R[0, 0]), float(R[1, 0]), float(R[1, 1])
+    # Level h state, A[h] = [Sc | E]: Sc = S_pred conditioned on the first h pairings (2c x 2c) and
+    # E = the conditional mean shift of every predicted observation (column 2c); ``diag[h]`` holds
+    # Sc's 2x2 diagonal blocks and E as lists.
+    w = 2 * c + 1
+    A = np.zeros((m + 1, 2 * c, w))
+    A[0, :, :2 * c] = S_pred
+    k2 = 2 * np.arange(c) * w
+    diag_idx = np.concatenate([k2 + 2 * np.arange(c), k2 + 2 * np.arange(c) + 1, k2 + w + 2 * np.arange(c) + 1,
+                               k2 + 2 * c, k2 + w + 2 * c])
+    diag = [None] * (m + 1)
+
+    def _lists(h):
+        d = A[h].ravel().take(diag_idx).tolist()
+        diag[h] = (d[:c], d[c:2 * c], d[2 * c:3 * c], d[3 * c:4 * c], d[4 * c:])
+
+    _lists(0)
+    cur = [-1] * m
+    used = [False] * c
+    state = [0, 0.0, list(cur), 0, True]  # n, d2, assoc, nodes, complete
+
+    def rec(i: int, h: int, d2: float) -> None:
+        state[3] += 1
+        if i == m or state[3] > max_nodes:
+            if i < m:
+                state[4] = False
+            if h > state[0] or (h == state[0] and d2 < state[1]):
+                state[0], state[1], state[2] = h, d2, list(cur)
+            return
+        remaining = m - i
+        bound = h + remaining
+        if bound > state[0] or (bound == state[0] and d2 < state[1]):
+            s00, s01, s11, e0s, e1s = diag[h]
+            n0, n1 = nu0[i], nu1[i]
+            t_h = thr[h]
+            for j in cands[i]:
+                if used[j]:
+                    continue
+                a = s00[j] + r00
+                if a <= 0.0:
+                    continue
+                l11 = math.sqrt(a)
+                l21 = (s01[j] + r10) / l11
+                dd = s11[j] + r11 - l21 * l21
+                if dd <= 0.0:
+                    continue
+                l22 = math.sqrt(dd)
+                t1 = (n0[j] - e0s[j]) / l11
+                t2 = (n1[j] - e1s[j] - l21 * t1) / l22
+                d2n = d2 + t1 * t1 + t2 * t2
+                if d2n > t_h or not (bound > state[0] or (bound == state[0] and d2n < state[1])):
+                    continue
+                # Condition on the pairing: with L = [[l11, 0], [l21, l22]] the factor of its innovation
+                # covariance, mn = L^-1 Sc[h][j rows] and Sc[h+1] = Sc[h] - mn^T mn.
+                # (Appending -t to mn makes the same product update E: E[h+1] = E[h] + mn^T t.)
+                i11, i22 = 1.0 / l11, 1.0 / l22
+                mn = np.dot(((i11, 0.0), (-l21 * i11 * i22, i22)), A[h, 2 * j:2 * j + 2])
+                mn[:, -1] = (-t1, -t2)
+                np.subtract(A[h], mn[:, :-1].T @ mn, out=A[h + 1])
+                _lists(h + 1)
+                cur[i] = j
+                used[j] = True
+                rec(i + 1, h + 1, d2n)
+                used[j] = False
+                cur[i] = -1
+        if bound - 1 > state[0] or (bound - 1 == state[0] and d2 < state[1]):
+            rec(i + 1, h, d2)
+
+    rec(0, 0, 0.0)
+    return JCBBResult(np.asarray(state[2], dtype=np.intp), int(state[0]), float(state[1]), int(state[3]),
+                      bool(state[4]))
+
+
+@lru_cache(maxsize=256)
+def _joint_thresholds(confidence: float, m: int):
+    """chi-square gates of hypotheses with 1..m pairings (2h dof), as an array and a list."""
+    thr = [chi2_threshold(confidence, 2 * h) for h in range(1, m + 1)]
+    return np.array(thr), thr
+
+
+def _jcbb_unambiguous(z, zhat, S_pred, R, compatible, thr):
+    """JCBB result for a one-to-one ``compatible`` (see ``jcbb``), or None if the full hypothesis has a
+    prefix that fails the joint test (then the search decides)."""
+    m = compatible.shape[0]
+    feats = compatible.argmax(axis=1)
+    nu = z - zhat[feats]
+    nu[:, 1] = wrap_angle(nu[:, 1])
+    rows = np.empty(2 * m, dtype=np.intp)
+    rows[0::2] = 2 * feats
+    rows[1::2] = 2 * feats + 1
+    S = S_pred[rows][:, rows]
+    d = np.arange(m)
+    S.reshape(m, 2, m, 2)[d, :, d, :] += R
+    L, info = _dpotrf(S, lower=1, clean=1)
+    if info != 0 or not (L.diagonal() > 0.0).all():
+        return None
+    w, info = _dtrtrs(L, nu.ravel(), lower=1)
+    if info != 0:
+        return None
+    w2 = w * w
+    d2 = np.cumsum(w2[0::2] + w2[1::2])
+    if (d2 > thr).any():
+        return None
+    return JCBBResult(feats.astype(np.intp), m, float(d2[-1]), m + 1, True)
+
+
+def jcbb_reference(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: int = 50_000,
+         ic_d2=None) -> JCBBResult:
+    """Straightforward JCBB (Neira & Tardos 2001), kept as the reference that ``jcbb`` is tested against.
 
     ``compatible`` (m, c) bool: pairings allowed by the unary and individual tests. Observations are
     processed in the given order; a hypothesis is admissible when every pairing is allowed, no feature

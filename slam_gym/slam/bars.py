@@ -40,13 +40,15 @@ class BarMap:
         if len(idx) == 0:
             return
         # Angle: innovation taken mod pi, so an undirected bar seen "backwards" is the same bar.
-        nu = wrap_half(np.asarray(angle_world, float) - self.angle[idx])
-        k = self.angle_var[idx] / (self.angle_var[idx] + angle_var)
-        self.angle[idx] = wrap_half(self.angle[idx] + k * nu)
-        self.angle_var[idx] = (1.0 - k) * self.angle_var[idx]
-        kl = self.length_var[idx] / (self.length_var[idx] + length_var)
-        self.length[idx] = self.length[idx] + kl * (np.asarray(length, float) - self.length[idx])
-        self.length_var[idx] = (1.0 - kl) * self.length_var[idx]
+        ang, av = self.angle[idx], self.angle_var[idx]
+        nu = wrap_half(np.asarray(angle_world, float) - ang)
+        k = av / (av + angle_var)
+        self.angle[idx] = wrap_half(ang + k * nu)
+        self.angle_var[idx] = (1.0 - k) * av
+        ln, lv = self.length[idx], self.length_var[idx]
+        kl = lv / (lv + length_var)
+        self.length[idx] = ln + kl * (np.asarray(length, float) - ln)
+        self.length_var[idx] = (1.0 - kl) * lv
 
     def remove(self, idx) -> None:
         keep = np.ones(len(self), dtype=bool)
@@ -57,4 +59,7 @@ class BarMap:
         self.length_var = self.length_var[keep]
 
     def as_array(self) -> np.ndarray:
-        return np.stack([self.angle, self.length], axis=1) if len(self) else np.zeros((0, 2))
+        out = np.empty((len(self), 2))
+        out[:, 0] = self.angle
+        out[:, 1] = self.length
+        return out

@@ -15,13 +15,54 @@ Cost per call, with N = 3 + 2n the state size and k the number of observations i
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf, dtrtri
 
-from .geometry import observe_points, wrap_angle
+from .geometry import observe_points, wrap_angle, wrap_angle_scalar
 
 
 def _feature_cols(idx) -> np.ndarray:
     idx = np.asarray(idx, dtype=np.intp)
-    return np.stack([3 + 2 * idx, 4 + 2 * idx], axis=1).ravel()
+    cols = np.empty(2 * len(idx), dtype=np.intp)
+    cols[0::2] = 3 + 2 * idx
+    cols[1::2] = 4 + 2 * idx
+    return cols
+
+
+_RB_CACHE: dict = {}
+
+
+def _block_diag_r(k: int, R: np.ndarray) -> np.ndarray:
+    """blockdiag(R, ..., R) (k blocks), cached: the sensor noise is the same scan after scan."""
+    key = (k, R.tobytes())
+    Rb = _RB_CACHE.get(key)
+    if Rb is None:
+        if len(_RB_CACHE) > 256:
+            _RB_CACHE.clear()
+        Rb = np.kron(np.eye(k), R)
+        Rb.flags.writeable = False
+        _RB_CACHE[key] = Rb
+    return Rb
+
+
+_POSE_COLS = np.arange(3)
+_XY = np.array([3, 4])
+
+
+def _state_cols(idx) -> np.ndarray:
+    """State columns touched by observing features ``idx``: the pose, then each feature's x, y."""
+    idx = np.asarray(idx, dtype=np.intp)
+    return np.concatenate((_POSE_COLS, (2 * idx[:, None] + _XY).ravel()))
+
+
+def _diag_blocks(A: np.ndarray, offset: int, k: int) -> np.ndarray:
+    """(k, 2, 2) view of the 2x2 blocks on the diagonal of C-contiguous A, starting at
+    A[offset_row, offset_row + ...] given as a flat element ``offset``; writes go through to A."""
+    if k == 0:
+        return np.zeros((0, 2, 2), dtype=A.dtype)
+    w = A.shape[1]
+    it = A.itemsize
+    return np.ndarray((k, 2, 2), dtype=A.dtype, buffer=A, offset=offset * it,
+                      strides=((2 * w + 2) * it, w * it, it))
 
 
 def block_diag_stack(blocks: np.ndarray) -> np.ndarray:
@@ -70,6 +111,9 @@ class FeatureEKF:
     def feature_covs(self, idx=None) -> np.ndarray:
         """(k, 2, 2) marginal covariances of features ``idx`` (all if None)."""
         n = self.n_features
+        if idx is None and self.P.flags.c_contiguous:
+            # The diagonal 2x2 blocks as a strided view of P, copied.
+            return _diag_blocks(self.P, 3 * len(self.x) + 3, n).copy()
         idx = np.arange(n) if idx is None else np.asarray(idx, dtype=np.intp)
         Pf = self.P[3:, 3:].reshape(n, 2, n, 2)
         return Pf[idx, :, idx, :]
@@ -77,20 +121,23 @@ class FeatureEKF:
     # ------------------------------------------------------------------ prediction
     def predict(self, u, Q) -> None:
         """Odometry prediction with increment ``u`` = [dx, dy, dtheta] in the previous pose's frame."""
-        dx, dy, dth = np.asarray(u, dtype=float)
-        th = self.x[2]
+        dx, dy, dth = (float(v) for v in np.asarray(u, dtype=float).reshape(3))
+        th = float(self.x[2])
         c, s = np.cos(th), np.sin(th)
         F = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
         G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.x[0] += c * dx - s * dy
         self.x[1] += s * dx + c * dy
-        self.x[2] = wrap_angle(th + dth)
+        self.x[2] = wrap_angle_scalar(th + dth)
         P = self.P
-        P[:3, :3] = F @ P[:3, :3] @ F.T + G @ np.asarray(Q, dtype=float) @ G.T
-        P[:3, :3] = 0.5 * (P[:3, :3] + P[:3, :3].T)
+        Ppp = F @ P[:3, :3] @ F.T + G @ np.asarray(Q, dtype=float) @ G.T
+        P[:3, :3] = 0.5 * (Ppp + Ppp.T)
         if len(self.x) > 3:
-            P[:3, 3:] = F @ P[:3, 3:]
-            P[3:, :3] = P[:3, 3:].T
+            # F = I except its last column, so F @ P[:3, 3:] only adds multiples of the heading row.
+            Prf = P[:3, 3:]
+            Prf[0] += F[0, 2] * Prf[2]
+            Prf[1] += F[1, 2] * Prf[2]
+            P[3:, :3] = Prf.T
 
     # ------------------------------------------------------------------ observation model
     def predict_observations(self, idx):
@@ -104,57 +151,69 @@ class FeatureEKF:
         idx = np.asarray(idx, dtype=np.intp)
         if Hr is None or Hf is None:
             _, Hr, Hf = self.predict_observations(idx)
-        cols = np.concatenate([np.arange(3), _feature_cols(idx)])
+        cols = _state_cols(idx)
         Hs = self._sparse_block(Hr, Hf)
-        S = Hs @ self.P[np.ix_(cols, cols)] @ Hs.T
+        S = Hs @ self.P[cols][:, cols] @ Hs.T
         return 0.5 * (S + S.T)
 
     @staticmethod
     def _sparse_block(Hr, Hf) -> np.ndarray:
+        """(2k, 3 + 2k) Jacobian of k observations w.r.t. [pose, their k features]."""
         k = len(Hr)
         Hs = np.zeros((2 * k, 3 + 2 * k))
         Hs[:, :3] = Hr.reshape(2 * k, 3)
-        Hs[:, 3:] = block_diag_stack(Hf)
+        # Feature a's 2x2 block sits at rows 2a..2a+1, columns 3+2a..4+2a.
+        _diag_blocks(Hs, 3, k)[...] = Hf
         return Hs
 
     # ------------------------------------------------------------------ update
-    def update(self, idx, z, R) -> float:
+    def update(self, idx, z, R, predicted=None) -> float:
         """Batch update with observations ``z`` (k, 2) of features ``idx`` (k,), noise ``R`` (2x2).
 
         Bearing innovations are wrapped. Returns the normalised innovation squared of the batch.
+        ``predicted``: optional (zhat, Hr, Hf) of features ``idx`` at the current state, as returned by
+        ``predict_observations(idx)`` (data association has already computed them).
         """
         idx = np.asarray(idx, dtype=np.intp)
         if len(idx) == 0:
             return 0.0
         z = np.asarray(z, dtype=float).reshape(-1, 2)
+        R = np.asarray(R, dtype=float)
         k = len(idx)
-        zhat, Hr, Hf = self.predict_observations(idx)
+        zhat, Hr, Hf = self.predict_observations(idx) if predicted is None else predicted
         nu = z - zhat
         nu[:, 1] = wrap_angle(nu[:, 1])
         nu = nu.ravel()
-        cols = np.concatenate([np.arange(3), _feature_cols(idx)])
+        cols = _state_cols(idx)
         Hs = self._sparse_block(Hr, Hf)
         PHt = self.P[:, cols] @ Hs.T  # N x 2k, the only place the whole state is touched per column
-        Rb = np.kron(np.eye(k), np.asarray(R, dtype=float))
-        S = Hs @ PHt[cols] + Rb
+        S = Hs @ PHt[cols]
         S = 0.5 * (S + S.T)
-        L = np.linalg.cholesky(S)
+        S += _block_diag_r(k, R)
+        L, info = dpotrf(S, lower=1, clean=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("innovation covariance is not positive definite")
         # The 2k x 2k inverse factor is tiny; multiplying by it is cheaper than a triangular solve
         # with N right-hand sides (the solver's threading overhead dominates at these sizes).
-        Linv = np.linalg.inv(L)
+        Linv, info = dtrtri(L, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular Cholesky factor")
         # W = P H^T L^-T, so K = W L^-1 and K S K^T = W W^T (symmetric by construction).
         W = PHt @ Linv.T
         v = Linv @ nu
         self.x += W @ v
-        self.x[2] = wrap_angle(self.x[2])
+        self.x[2] = wrap_angle_scalar(float(self.x[2]))
         if self.joseph:
+            Rb = _block_diag_r(k, R)
             K = W @ Linv
             A = self.P - K @ PHt.T  # (I - K H) P
             AHt = A[:, cols] @ Hs.T  # (I - K H) P H^T
             self.P = A - AHt @ K.T + K @ Rb @ K.T
+            self.P = 0.5 * (self.P + self.P.T)
         else:
+            # numpy evaluates A @ A.T with a symmetric rank-k update (syrk) and mirrors the triangle, so
+            # W W^T is exactly symmetric and P (exactly symmetric on entry) stays so: no re-symmetrising.
             self.P -= W @ W.T
-        self.P = 0.5 * (self.P + self.P.T)
         return float(v @ v)
 
     # ------------------------------------------------------------------ map management
@@ -215,7 +274,8 @@ class FeatureEKF:
         """
         self.x[:3] = np.asarray(pose, dtype=float)
         self.x[2] = wrap_angle(self.x[2])
-        self.P[:3, :3] = np.asarray(pose_cov, dtype=float)
+        C = np.asarray(pose_cov, dtype=float)
+        self.P[:3, :3] = 0.5 * (C + C.T)  # keeps P exactly symmetric (``update`` relies on it)
         self.P[:3, 3:] = 0.0
         self.P[3:, :3] = 0.0
 

@@ -35,7 +35,7 @@ from ..validation import choice, flag, integer, number, optional_integer
 from .association import chi2_threshold, jcbb, known_association, nearest_neighbour, unary_test
 from .bars import BarMap
 from .ekf import FeatureEKF
-from .geometry import wrap_angle, wrap_half
+from .geometry import observe_points, wrap_angle, wrap_half
 from .memory import FeatureMemory
 from .relocation import (KidnapDetector, MapIndex, RelocationParams, SensorModel, relocate,
                          relocate_known)
@@ -238,10 +238,10 @@ class FeatureSLAM:
             may_be_new = (known_ids >= 0) if c.association == "known" else np.ones(m, bool)
             return self._finish(z, attrs, R, none, may_be_new, known_ids)
 
-        assoc, may_be_new = self._associate(z, attrs, R, known_ids)
+        assoc, may_be_new, pred = self._associate(z, attrs, R, known_ids)
         suspicious = False
         if c.relocation:
-            expected = self._expected()
+            expected = self._expected(pred[0])
             hit = np.zeros(self.n_features, bool)
             hit[assoc[assoc >= 0]] = True
             n_exp, n_hit = int(expected.sum()), int((expected & hit).sum())
@@ -257,23 +257,29 @@ class FeatureSLAM:
             self._buffer_scan(z, attrs)
             return self._report(none, np.zeros(m, bool), kidnap_suspected=True)
         self._scans = []
-        return self._finish(z, attrs, R, assoc, may_be_new, known_ids)
+        return self._finish(z, attrs, R, assoc, may_be_new, known_ids, pred)
 
     # ------------------------------------------------------------------ association
     def _associate(self, z, attrs, R, known_ids):
-        """Returns (assoc (m,) map index or -1, may_be_new (m,) bool: far from every mapped feature)."""
+        """Returns (assoc (m,) map index or -1, may_be_new (m,) bool: far from every mapped feature,
+        predicted (zhat, Hr, Hf) of every mapped feature at the current state).
+
+        Individual compatibility is computed for all observation x feature pairs in one vectorised
+        pass (closed-form 2x2 inverses); JCBB then only sees the observations and features that are
+        individually compatible with something (Neira & Tardos 2001).
+        """
         c = self.config
         ekf = self.ekf
         n = ekf.n_features
         m = len(z)
-        allidx = np.arange(n)
-        zhat, Hr, Hf = ekf.predict_observations(allidx)
-        S_marg = self._marginal_pred_covs(Hr, Hf)
-        blocks = S_marg + R
-        Sinv = np.linalg.inv(blocks)
-        nu = z[:, None, :] - zhat[None, :, :]
-        nu[..., 1] = wrap_angle(nu[..., 1])
-        d2 = np.einsum("mci,cij,mcj->mc", nu, Sinv, nu)
+        pred = observe_points(ekf.x[:3], ekf.x[3:].reshape(-1, 2))
+        zhat, Hr, Hf = pred
+        s00, s01, s11 = self._marginal_pred_covs(Hf)
+        b00, b01, b11 = s00 + R[0, 0], s01 + 0.5 * (R[0, 1] + R[1, 0]), s11 + R[1, 1]
+        det = b00 * b11 - b01 * b01
+        nu0 = z[:, 0:1] - zhat[:, 0]
+        nu1 = wrap_angle(z[:, 1:2] - zhat[:, 1])
+        d2 = (b11 * nu0 * nu0 - 2.0 * b01 * nu0 * nu1 + b00 * nu1 * nu1) / det
         ic_ok = d2 <= chi2_threshold(c.chi2_confidence, 2)
         un = unary_test(attrs, self.bars.angle - ekf.x[2], self.bars.angle_var, self.bars.length,
                         self.bars.length_var, c.sigma_bar_angle, c.sigma_bar_length, c.bar_min_length,
@@ -286,55 +292,73 @@ class FeatureSLAM:
             ok[ok] = ic_ok[np.flatnonzero(ok), ka[ok]]
             assoc = np.where(ok, ka, -1)
             may_be_new = (known_ids >= 0) & (ka < 0)
-            return assoc, may_be_new
-        may_be_new = np.all(d2 > chi2_threshold(c.new_feature_confidence, 2), axis=1)
-        cand = np.flatnonzero(compatible.any(axis=0))
-        rows = np.flatnonzero(compatible.any(axis=1))
+            return assoc, may_be_new, pred
+        may_be_new = (d2 > chi2_threshold(c.new_feature_confidence, 2)).all(axis=1)
         assoc = np.full(m, -1, dtype=np.intp)
+        cand = np.flatnonzero(compatible.any(axis=0))
         if len(cand) == 0:
-            return assoc, may_be_new
-        sub = compatible[np.ix_(rows, cand)]
+            return assoc, may_be_new, pred
+        rows = np.flatnonzero(compatible.any(axis=1))
+        sub = compatible[rows][:, cand]
         if c.association == "nn":
-            a = nearest_neighbour(d2[np.ix_(rows, cand)], sub)
+            a = nearest_neighbour(d2[rows][:, cand], sub)
         else:
             S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
             # Fewest candidates first: the tree narrows early, so the bound prunes more.
             order = np.argsort(sub.sum(axis=1), kind="stable")
-            res = jcbb(z[rows[order]], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
-                       c.jcbb_max_nodes, d2[np.ix_(rows[order], cand)])
+            ro = rows[order]
+            res = jcbb(z[ro], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
+                       c.jcbb_max_nodes, d2[ro][:, cand])
             a = np.full(len(rows), -1, dtype=np.intp)
             a[order] = res.assoc
         paired = a >= 0
         assoc[rows[paired]] = cand[a[paired]]
-        return assoc, may_be_new
+        return assoc, may_be_new, pred
 
-    def _marginal_pred_covs(self, Hr, Hf):
-        """(n, 2, 2) marginal H P H^T of each feature's predicted observation, O(n)."""
+    def _marginal_pred_covs(self, Hf):
+        """Marginal H P H^T of each feature's predicted observation, O(n), as its three distinct
+        entries (s00, s01, s11), each (n,).
+
+        The prediction depends on the pose only through d = f - p (with Jacobian Hf) and the heading
+        (bearing row -1), so H P H^T = Hf Sd Hf^T - Hf c e2^T - e2 c^T Hf^T + P_tt e2 e2^T with
+        Sd = cov(d) and c = cov(d, theta): a few batched 2x2 products instead of 5x5 ones.
+        """
         P = self.ekf.P
         n = self.ekf.n_features
-        Prr = P[:3, :3]
-        Prf = P[:3, 3:].reshape(3, n, 2).transpose(1, 0, 2)  # (n, 3, 2)
         Pff = self.ekf.feature_covs()
-        A = np.einsum("nij,jk,nlk->nil", Hr, Prr, Hr)
-        B = np.einsum("nij,njk,nlk->nil", Hr, Prf, Hf)
-        C = np.einsum("nij,njk,nlk->nil", Hf, Pff, Hf)
-        return A + B + B.transpose(0, 2, 1) + C
+        Pfp = P[3:, :2].reshape(n, 2, 2)  # cov(f_j, p_xy)
+        Sd = Pff - Pfp - Pfp.transpose(0, 2, 1) + P[:2, :2]
+        c = P[3:, 2].reshape(n, 2) - P[:2, 2]
+        S = Hf @ Sd @ Hf.transpose(0, 2, 1)
+        hc = (Hf @ c[:, :, None])[:, :, 0]
+        return S[:, 0, 0], S[:, 0, 1] - hc[:, 0], S[:, 1, 1] - 2.0 * hc[:, 1] + P[2, 2]
 
-    def _in_view(self):
-        """Features the map says the sensor should see now (inside range and field of view)."""
+    def _in_view(self, zhat=None):
+        """Features the map says the sensor should see now (inside range and field of view).
+        ``zhat``: predicted observations at the current state, if already computed."""
         n = self.ekf.n_features
         if n == 0:
             return np.zeros(0, bool)
-        zhat, _, _ = self.ekf.predict_observations(np.arange(n))
-        ok = zhat[:, 0] <= 0.9 * self.config.max_range
-        if self.config.fov < 2.0 * math.pi:
-            ok &= np.abs(zhat[:, 1]) <= 0.45 * self.config.fov
+        cfg = self.config
+        f = self.ekf.x[3:].reshape(-1, 2)
+        if zhat is not None:
+            rng, brg = zhat[:, 0], zhat[:, 1]
+        else:
+            x, y, th = self.ekf.x[:3]
+            dx, dy = f[:, 0] - x, f[:, 1] - y
+            rng = np.sqrt(np.maximum(dx * dx + dy * dy, 1e-12))
+            brg = None
+        ok = rng <= 0.9 * cfg.max_range
+        if cfg.fov < 2.0 * math.pi:
+            if brg is None:
+                brg = wrap_angle(np.arctan2(dy, dx) - th)
+            ok &= np.abs(brg) <= 0.45 * cfg.fov
         return ok
 
-    def _expected(self) -> np.ndarray:
+    def _expected(self, zhat=None) -> np.ndarray:
         """Confirmed features seen in the last few scans that the map says are in view now."""
         recent = (self.t - self.memory.last_seen) <= self.config.kidnap_recent_scans
-        return recent & self._in_view() & (self.memory.n_seen >= 2)
+        return recent & self._in_view(zhat) & (self.memory.n_seen >= 2)
 
     # ------------------------------------------------------------------ relocation
     def _buffer_scan(self, z, attrs) -> None:
@@ -391,9 +415,10 @@ class FeatureSLAM:
         self.detector.reset()
         # The proof may have used earlier scans; the update uses this scan only, associated afresh
         # at the relocated pose (so no observation is used twice).
-        assoc, _ = self._associate(z, attrs, R, known_ids)
+        assoc, _, pred = self._associate(z, attrs, R, known_ids)
         paired = assoc >= 0
-        nis = self.ekf.update(assoc[paired], z[paired], R)
+        idx = assoc[paired]
+        nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]))
         self._after_update(assoc, z, attrs)
         return self._report(assoc, np.zeros(m, bool), relocalized=True, nis=nis)
 
@@ -424,11 +449,14 @@ class FeatureSLAM:
         remap[~keep] = -1
         return removed, remap
 
-    def _finish(self, z, attrs, R, assoc, may_be_new, known_ids) -> StepReport:
+    def _finish(self, z, attrs, R, assoc, may_be_new, known_ids, pred=None) -> StepReport:
+        """``pred``: (zhat, Hr, Hf) of every mapped feature at the current state, from ``_associate``."""
         c = self.config
         m = len(z)
         paired = assoc >= 0
-        nis = self.ekf.update(assoc[paired], z[paired], R)
+        idx = assoc[paired]
+        nis = self.ekf.update(idx, z[paired], R,
+                              None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]))
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
 

@@ -17,6 +17,12 @@ def wrap_angle(a):
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), TWO_PI)
 
 
+def wrap_angle_scalar(a: float) -> float:
+    """``wrap_angle`` of one Python float, without the array machinery (same result: Python's float
+    ``%`` and ``np.mod`` both take the sign of the divisor)."""
+    return np.pi - (np.pi - a) % TWO_PI
+
+
 def wrap_half(a):
     """Wrap undirected (mod pi) angles to [-pi/2, pi/2)."""
     return np.mod(np.asarray(a, dtype=float) + 0.5 * np.pi, np.pi) - 0.5 * np.pi
