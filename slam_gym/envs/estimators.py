@@ -107,7 +107,9 @@ class FeatureEstimator:
         self._features = true_feature_positions
 
     def reset(self, pose, image, true_pose) -> EstimatorOutput:
-        self._origin: dict[int, int] = {}
+        # True identity of the observation that created each feature handle (handles count up
+        # from 0 and are never reused); -1: clutter, -2: not created yet.
+        self._origin = np.full(64, -2, dtype=np.intp)
         self._report = self._slam.reset(pose)
         return EstimatorOutput(self._report.pose.copy(), self._report.pose_cov.copy())
 
@@ -118,13 +120,15 @@ class FeatureEstimator:
         )
         self._report = report
         handles = report.observation_handles
-        for k in np.flatnonzero(report.new_feature):
-            self._origin[int(handles[k])] = int(true_ids[k])
+        new = np.flatnonzero(report.new_feature)
+        if len(new):
+            top = int(handles[new].max())
+            if top >= len(self._origin):
+                self._origin = np.concatenate([self._origin, np.full(max(top + 1, 2 * len(self._origin)) - len(self._origin), -2, np.intp)])
+            self._origin[handles[new]] = true_ids[new]
         paired = np.flatnonzero(report.associations >= 0)
-        false = sum(
-            1 for k in paired
-            if true_ids[k] < 0 or self._origin.get(int(handles[k]), -2) != int(true_ids[k])
-        )
+        ids = true_ids[paired]
+        false = int(np.count_nonzero((ids < 0) | (self._origin[handles[paired]] != ids)))
         return EstimatorOutput(
             report.pose.copy(), report.pose_cov.copy(), n_false_associations=int(false),
             relocalized=bool(report.relocalized), n_forgotten=int(report.n_forgotten),
@@ -133,7 +137,7 @@ class FeatureEstimator:
     def map(self) -> MapView:
         r = self._report
         keep = r.feature_confirmed
-        origin = np.array([self._origin.get(int(h), -1) for h in r.feature_handles[keep]], dtype=np.intp)
+        origin = self._origin[r.feature_handles[keep]]
         truth = np.full((len(origin), 2), np.nan)
         truth[origin >= 0] = self._features[origin[origin >= 0]]
         return MapView(r.feature_means[keep], r.feature_covs[keep], truth)

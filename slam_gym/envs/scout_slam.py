@@ -315,14 +315,12 @@ class ScoutSLAMEnv(gym.Env):
 
     def _mark_seen(self, cast) -> int:
         """Mark reachable cells along the camera rays within sensor range; count the new ones."""
-        angles, dist, _, _ = cast
-        angles = angles[::_COVERAGE_COLUMN_STRIDE]
+        directions, dist, _, _ = cast
+        directions = directions[::_COVERAGE_COLUMN_STRIDE]
         reach = np.minimum(dist[::_COVERAGE_COLUMN_STRIDE], self.configs.sensor.max_range)
         along = self._coverage_steps[None, :] * (self._coverage_steps[None, :] <= reach[:, None])  # (R, S)
         pose = self._robot.pose
-        points = np.stack(
-            [pose[0] + along * np.cos(angles)[:, None], pose[1] + along * np.sin(angles)[:, None]], axis=-1
-        ).reshape(-1, 2)
+        points = (pose[:2] + along[..., None] * directions[:, None, :]).reshape(-1, 2)
         r, c = self._world.occupancy.cell_of(points)
         flat = r * self._seen.shape[1] + c
         seen = self._seen.reshape(-1)

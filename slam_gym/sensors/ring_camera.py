@@ -92,8 +92,9 @@ class RingCamera:
             1e3,
         )
         self.plane_depth = self.plane_distance.astype(np.float32)
-        self.inv_tile = np.where(floor, 1.0 / FLOOR_TILE, 1.0 / CEILING_TILE)
-        self.row_reach = (self.plane_distance * self.inv_tile)[:, None]  # in tiles
+        inv_tile = np.where(floor, 1.0 / FLOOR_TILE, 1.0 / CEILING_TILE)
+        self.inv_tile = inv_tile[:, None].astype(np.float32)
+        self.row_reach = (self.plane_distance * inv_tile)[:, None].astype(np.float32)  # in tiles
         self.plane_colours = np.array(  # [floor, ceiling] x [dark, light tile]
             [[(0.35, 0.32, 0.28), (0.55, 0.50, 0.42)], [(0.75, 0.76, 0.78), (0.92, 0.92, 0.88)]],
             dtype=np.float32,
@@ -110,15 +111,16 @@ class RingCamera:
         return base + self.column_offsets
 
     def cast(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per-column ``(angles, distance, wall_index, s)`` from ``cast_rays``."""
+        """Per-column ``(directions (W, 2), distance, wall_index, s)`` from ``cast_rays``."""
         angles = self.ray_angles(float(pose[2]))
-        dist, idx, s = cast_rays(np.asarray(pose[:2], dtype=float), angles, self.walls, self.config.max_range)
-        return angles, dist, idx, s
+        directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        dist, idx, s = cast_rays(np.asarray(pose[:2], dtype=float), directions, self.walls, self.config.max_range)
+        return directions, dist, idx, s
 
     def render(self, pose: np.ndarray, cast: tuple | None = None) -> np.ndarray:
         """An (H, W, 3) uint8 RGB ring image from ``pose`` (pass ``cast`` to reuse the rays)."""
         cfg = self.config
-        angles, dist, idx, s = self.cast(pose) if cast is None else cast
+        directions, dist, idx, s = self.cast(pose) if cast is None else cast
         hit = idx >= 0
         z = cfg.camera_height + self.tan_e[:, None] * dist[None, :]  # (H, W) height on the wall
         on_wall = hit[None, :] & (z >= 0.0) & (z <= cfg.wall_height)
@@ -126,21 +128,22 @@ class RingCamera:
         column = np.where(hit, self.atlas_offset[idx] + u, 0)  # (W,) panel column in the atlas
         band = np.clip((z * (1.0 / self.band_height)).astype(np.intp), 0, PANEL_ROWS - 1)
         wall_rgb = np.take(self.atlas_flat, column[None, :] * PANEL_ROWS + band, axis=0)  # (H, W, 3)
-        bg_rgb, bg_depth = self._floor_and_ceiling(pose, angles)
+        bg_rgb, bg_depth = self._floor_and_ceiling(pose, directions)
         image = np.where(on_wall[..., None], wall_rgb, bg_rgb)
         depth = np.where(on_wall, dist[None, :].astype(np.float32), bg_depth)
         shade = 255.0 / (1.0 + depth * (1.0 / 6.0))
         return (image * shade[..., None]).astype(np.uint8)
 
-    def _floor_and_ceiling(self, pose: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _floor_and_ceiling(self, pose: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tiled floor and ceiling as if no wall stood in front: colours (H, W, 3), depth (H, W).
 
         Each row meets its plane at one distance (``plane_distance``), so the tile parity is an
         outer product of row distances and column directions.
         """
         # Tile indices are offset to stay positive, so truncation is the floor.
-        tx = (pose[0] + _TILE_OFFSET) * self.inv_tile[:, None] + self.row_reach * np.cos(angles)[None, :]
-        ty = (pose[1] + _TILE_OFFSET) * self.inv_tile[:, None] + self.row_reach * np.sin(angles)[None, :]
+        d = directions.astype(np.float32)
+        tx = np.float32(pose[0] + _TILE_OFFSET) * self.inv_tile + self.row_reach * d[None, :, 0]
+        ty = np.float32(pose[1] + _TILE_OFFSET) * self.inv_tile + self.row_reach * d[None, :, 1]
         parity = ((tx.astype(np.int32) + ty.astype(np.int32)) & 1).astype(np.float32)
         rgb = self.row_dark + parity[..., None] * self.row_contrast
         return rgb, np.broadcast_to(self.plane_depth[:, None], parity.shape)

@@ -34,20 +34,19 @@ def _ray_wall_parameters(
 
 
 def cast_rays(
-    origin: np.ndarray, angles: np.ndarray, walls: np.ndarray, max_range: float
+    origin: np.ndarray, directions: np.ndarray, walls: np.ndarray, max_range: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First wall hit along each ray from ``origin``.
+    """First wall hit along each ray from ``origin`` with unit ``directions`` (W, 2).
 
     Keeps, per ray, the smallest ``t > 0`` with ``0 <= s <= 1`` (see ``_ray_wall_parameters``).
 
     Returns ``(distance, wall_index, s)``: distance in metres (``max_range`` and index -1 where
     nothing is hit), and ``s`` the hit's position along its wall as a fraction of its length.
     """
-    d = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    t, s = _ray_wall_parameters(origin, d, walls)
+    t, s = _ray_wall_parameters(origin, directions, walls)
     t = np.where((t > _EPS) & (s >= 0.0) & (s <= 1.0) & (t < max_range), t, np.inf)
     idx = np.argmin(t, axis=1)
-    rows = np.arange(len(angles))
+    rows = np.arange(len(directions))
     dist = t[rows, idx]
     hit = np.isfinite(dist)
     return (
