@@ -16,13 +16,23 @@ def test_freshness_decays_resets_and_decays_slower_when_seen_often():
     mem.add(2, step=0, rng=np.random.default_rng(0))
     f5 = mem.freshness(5)
     assert np.all(f5 < 1.0) and np.allclose(f5[0], f5[1])
-    for s in (1, 2, 3):  # feature 0 is seen three more times
+    for s in (25, 50, 75):  # feature 0 is revisited three times (visits are >= visit_gap apart)
         mem.observed([0], s)
-    assert mem.freshness(3)[0] == pytest.approx(1.0)  # back to its peak
-    f = mem.freshness(40)
+    assert mem.freshness(75)[0] == pytest.approx(1.0)  # back to its peak
+    f = mem.freshness(112)
     # same time since last seen would give the same value without reinforcement; feature 0 decays slower
-    assert f[0] > np.exp(-(40 - 3) / 10.0) > f[1]
+    assert f[0] > np.exp(-(112 - 75) / 10.0) > f[1]
     assert np.all(np.diff([mem.freshness(t)[1] for t in range(0, 50, 5)]) < 0)
+
+
+def test_consecutive_scans_are_one_visit():
+    mem = FeatureMemory(limit=None, freshness_probability=1.0, tau=10.0, reinforcement=1.0, visit_gap=20)
+    mem.add(2, step=0, rng=np.random.default_rng(0))
+    for s in range(1, 100):  # feature 0 in every scan while the robot passes: one visit
+        mem.observed([0], s)
+    mem.observed([1], 99)  # feature 1 comes back after 99 unseen scans: its second visit
+    assert mem.n_visits.tolist() == [1, 2]
+    assert mem.freshness(130)[0] == pytest.approx(np.exp(-(130 - 99) / 10.0))
 
 
 def test_features_without_freshness_function_are_permanent():

@@ -78,6 +78,7 @@ class FeatureSLAMConfig:
     freshness_tau: float = 200.0  # steps
     freshness_reinforcement: float = 0.5
     freshness_threshold: float = 0.2
+    freshness_visit_gap: int = 20  # scans unseen before a re-observation counts as a new visit
     # Kidnap detection and relocation (section III-C).
     relocation: bool = True
     kidnap_min_observations: int = 3
@@ -119,6 +120,7 @@ class FeatureSLAMConfig:
         number("freshness_tau", self.freshness_tau, 0.0, low_open=True)
         number("freshness_reinforcement", self.freshness_reinforcement, 0.0)
         number("freshness_threshold", self.freshness_threshold, 0.0, 1.0)
+        integer("freshness_visit_gap", self.freshness_visit_gap, 1)
         flag("relocation", self.relocation)
         integer("kidnap_min_observations", self.kidnap_min_observations, 1)
         integer("kidnap_min_expected", self.kidnap_min_expected, 1)
@@ -201,7 +203,7 @@ class FeatureSLAM:
         self.ekf = FeatureEKF(pose0, np.diag(np.square(c.initial_pose_std)), joseph=c.joseph)
         self.bars = BarMap()
         self.memory = FeatureMemory(c.memory_limit, c.freshness_probability, c.freshness_tau,
-                                    c.freshness_reinforcement, c.freshness_threshold)
+                                    c.freshness_reinforcement, c.freshness_threshold, c.freshness_visit_gap)
         self.detector = KidnapDetector(c.kidnap_min_observations, c.kidnap_min_expected, c.kidnap_max_hit_ratio,
                                        c.kidnap_consecutive, c.kidnap_alpha)
         self.handles = np.zeros(0, dtype=np.int64)

@@ -7,9 +7,11 @@ Our reading of the paper:
   that "since only a random fraction of features are given freshness functions, the map loses some of
   its detail, but will retain its general shape": the permanent features keep the shape.
 - Freshness decays with time since the feature was last observed and returns to its peak (1.0) when
-  it is observed again; a feature seen many times "reflects its robustness": its decay time constant
-  grows with the number of observations, tau = tau0 * (1 + reinforcement * (n_seen - 1)).
-  f(t) = exp(-(t - t_last) / tau).
+  it is observed again; a feature "revisited many times" reflects its robustness: its decay time
+  constant grows with the number of *visits*, tau = tau0 * (1 + reinforcement * (n_visits - 1)),
+  f(t) = exp(-(t - t_last) / tau). A visit is a re-observation after at least ``visit_gap`` scans
+  unseen: a robot passing by sees a feature in every scan for a hundred steps, and counting scans
+  would make every feature permanent in practice.
 - Below ``threshold`` a feature is *eligible* for forgetting. Forgetting happens only when the memory
   limit is reached: when admitting k new features would exceed it, the stalest eligible features
   (lowest freshness) are forgotten, as many as needed and no more.
@@ -25,12 +27,14 @@ import numpy as np
 
 class FeatureMemory:
     def __init__(self, limit: int | None, freshness_probability: float, tau: float = 200.0,
-                 reinforcement: float = 0.5, threshold: float = 0.2):
+                 reinforcement: float = 0.5, threshold: float = 0.2, visit_gap: int = 20):
         self.limit = limit
         self.p = float(freshness_probability)
         self.tau = float(tau)
         self.reinforcement = float(reinforcement)
         self.threshold = float(threshold)
+        self.visit_gap = int(visit_gap)
+        self.n_visits = np.zeros(0, dtype=np.int64)
         self.has_freshness = np.zeros(0, dtype=bool)
         self.last_seen = np.zeros(0, dtype=np.int64)
         self.n_seen = np.zeros(0, dtype=np.int64)
@@ -43,15 +47,17 @@ class FeatureMemory:
         self.has_freshness = np.concatenate([self.has_freshness, rng.random(k) < self.p])
         self.last_seen = np.concatenate([self.last_seen, np.full(k, step, dtype=np.int64)])
         self.n_seen = np.concatenate([self.n_seen, np.ones(k, dtype=np.int64)])
+        self.n_visits = np.concatenate([self.n_visits, np.ones(k, dtype=np.int64)])
 
     def observed(self, idx, step: int) -> None:
         idx = np.asarray(idx, dtype=np.intp)
+        self.n_visits[idx] += (step - self.last_seen[idx]) >= self.visit_gap
         self.last_seen[idx] = step
         self.n_seen[idx] += 1
 
     def freshness(self, step: int) -> np.ndarray:
         """Current freshness of every feature; +inf for permanent ones (no freshness function)."""
-        tau = self.tau * (1.0 + self.reinforcement * (self.n_seen - 1))
+        tau = self.tau * (1.0 + self.reinforcement * (self.n_visits - 1))
         f = np.exp(-(step - self.last_seen) / tau)
         return np.where(self.has_freshness, f, np.inf)
 
@@ -61,6 +67,7 @@ class FeatureMemory:
         self.has_freshness = self.has_freshness[keep]
         self.last_seen = self.last_seen[keep]
         self.n_seen = self.n_seen[keep]
+        self.n_visits = self.n_visits[keep]
 
     def admit(self, k: int, step: int, protect=None) -> tuple[np.ndarray, int]:
         """Make room for k new features.
