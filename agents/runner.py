@@ -1,4 +1,5 @@
-"""Run independent experiment tasks on a local process pool, appending results as they arrive.
+"""Run independent experiment tasks on a local process pool or a Ray cluster, appending results
+as they arrive.
 
 A task is ``(key, function, kwargs)``: ``function(**kwargs)`` returns a list of row dicts, each
 stamped with the task's ``key`` fields. Rows go to a JSON-lines stream one whole line at a time
@@ -18,11 +19,28 @@ def task_key(row: dict, fields: tuple[str, ...]) -> tuple:
 
 
 def _hashable(value):
+    if isinstance(value, dict):
+        return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
     return tuple(_hashable(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
-def run_tasks(tasks, stream: str, key_fields: tuple[str, ...], workers: int = 1, label: str = "tasks") -> list[dict]:
-    """Run the tasks not yet in ``stream``; return every row (old and new) of the given tasks."""
+def run_tasks(
+    tasks,
+    stream: str,
+    key_fields: tuple[str, ...],
+    workers: int = 1,
+    label: str = "tasks",
+    backend: str = "local",
+    address: str | None = None,
+) -> list[dict]:
+    """Run the tasks not yet in ``stream``; return every row (old and new) of the given tasks.
+
+    ``backend="local"``: ``workers`` processes (1: in this process). ``backend="ray"``: Ray tasks
+    on the cluster at ``address`` (None starts a local Ray instance); the same seeds give the same
+    rows, since every task seeds itself from its arguments.
+    """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend={backend!r}; choose 'local' or 'ray'")
     rows = read_jsonl(stream)
     done = {task_key(r, key_fields) for r in rows}
     wanted = {task_key(key, key_fields) for key, _, _ in tasks}
@@ -38,7 +56,9 @@ def run_tasks(tasks, stream: str, key_fields: tuple[str, ...], workers: int = 1,
             rows.append(row)
         progress.update()
 
-    if workers <= 1:
+    if backend == "ray" and todo:
+        _run_on_ray(todo, record, address, workers)
+    elif workers <= 1:
         for key, fn, kw in todo:
             record(key, fn(**kw))
     else:
@@ -47,3 +67,28 @@ def run_tasks(tasks, stream: str, key_fields: tuple[str, ...], workers: int = 1,
             for future in as_completed(futures):
                 record(futures[future], future.result())
     return [r for r in rows if task_key(r, key_fields) in wanted]
+
+
+def _run_on_ray(todo, record, address: str | None, workers: int) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError('--backend ray needs Ray: pip install "slam_gym[ray]"') from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        ray.init(ignore_reinit_error=True, log_to_driver=False, **kwargs)
+    try:
+        remote = ray.remote(_call)
+        pending = {remote.remote(fn, kw): key for key, fn, kw in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                record(pending.pop(ref), ray.get(ref))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _call(fn, kwargs):
+    return fn(**kwargs)

@@ -100,6 +100,55 @@ def noise_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def evaluate(args: argparse.Namespace) -> int:
+    """Policies x layouts x seeds x configurations (see ``agents.evaluation``)."""
+    from agents import evaluation
+    from agents.runner import run_tasks
+    from slam_gym.config import make_configs
+    from slam_gym.results_io import write_atomic, write_csv
+
+    try:
+        policies = [p.strip() for p in args.policy.split(",") if p.strip()]
+        for name in policies:
+            if name not in evaluation.SCRIPTED and not name.startswith("ppo:"):
+                raise ValueError(f"unknown policy {name!r}; choose from {', '.join(evaluation.SCRIPTED)} or ppo:PATH")
+            if name.startswith("ppo:"):
+                evaluation.make_policy(name, 0)  # fails now, not in a worker, if the model is missing
+        layouts = [evaluation.check_layout(v.strip()) for v in args.layout.split(",") if v.strip()]
+        seeds = evaluation.parse_seeds(args.seeds)
+        configs = [evaluation.parse_config(c) for c in args.config] or [{}]
+        for config in configs:
+            make_configs(**config)
+    except ValueError as exc:
+        raise SystemExit(f"slam-gym eval: {exc}") from None
+    tasks = list(evaluation.episode_tasks(policies, layouts, seeds, configs, args.max_steps))
+    rows = run_tasks(tasks, os.path.join(args.out, "episodes.jsonl"), ("policy", "layout", "seed", "config", "max_steps"),
+                     args.workers, "episodes", backend=args.backend, address=args.address)
+    summary = evaluation.summarize(rows)
+    write_csv(os.path.join(args.out, "summary.csv"), summary)
+    table = evaluation.markdown_table(summary)
+    write_atomic(os.path.join(args.out, "summary.md"), table)
+    print(table, end="")
+    print(f"wrote {args.out}/episodes.jsonl, summary.csv, summary.md")
+    return 0
+
+
+def train(args: argparse.Namespace) -> int:
+    """The PPO exploration baseline (see ``agents.rl``)."""
+    from agents import evaluation, rl
+
+    try:
+        config = evaluation.parse_config(args.config) if args.config else {}
+    except ValueError as exc:
+        raise SystemExit(f"slam-gym train: {exc}") from None
+    summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
+                       config=config, max_episode_steps=args.max_steps)
+    print(f"trained PPO for {args.timesteps} steps in {summary['train_seconds']:.0f} s "
+          f"({summary['steps_per_second']:.0f} steps/s); saved {summary['model']}")
+    print(f"evaluate it with: slam-gym eval --policy ppo:{summary['model']},frontier,random --seeds 0-4")
+    return 0
+
+
 PAPER_TABLE_1 = {"normal": ((-1.30, 20.73), (-0.58, 26.74)), "distinct": ((-0.12, 0.41), (0.09, 0.39))}
 
 
@@ -240,6 +289,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/noise_sweep")
     p.set_defaults(func=noise_sweep)
+    p = sub.add_parser("eval", help="evaluate policies x layouts x seeds x configs; resumable")
+    p.add_argument("--policy", default="frontier", help="comma list of random, wall, frontier, plan, ppo:PATH")
+    p.add_argument("--layout", default="office", help="comma list of office, random, or .layout files")
+    p.add_argument("--seeds", default="0-4", help="e.g. 0-9, 3 or 0,2,5")
+    p.add_argument("--max-steps", type=_positive_int, default=1000)
+    p.add_argument("--config", action="append", default=[],
+                   help="env keywords key=value[,key=value]; repeat for several configurations")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", default=None, help="Ray cluster address (ray backend; none starts a local one)")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--out", default="out/eval")
+    p.set_defaults(func=evaluate)
+    p = sub.add_parser("train", help="train the PPO exploration baseline (stable-baselines3)")
+    p.add_argument("--timesteps", type=_positive_int, default=50_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--envs", type=_positive_int, default=2, help="vectorised environments")
+    p.add_argument("--policy-type", choices=["mlp", "multi"], default="mlp")
+    p.add_argument("--max-steps", type=_positive_int, default=500, help="episode length while training")
+    p.add_argument("--config", default="", help="env keywords key=value[,key=value]")
+    p.add_argument("--out", default="out/train")
+    p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")
     p.add_argument("--episodes", type=_positive_int, default=20)
     p.add_argument("--kidnaps", type=_positive_int, default=5, help="kidnaps per episode")

@@ -1,0 +1,170 @@
+"""Evaluate policies on ScoutSLAM-v0: policies x layouts x seeds x configurations.
+
+Each episode is one task for ``agents.runner.run_tasks`` (local process pool or Ray), and one
+JSON line in ``episodes.jsonl`` with the policy, layout, seed, configuration and the metrics:
+coverage (fraction of the reachable floor seen) and area seen, final and mean map and pose error,
+collisions, relocations, false associations, and the episode's steps per second (wall clock, so
+it is the one field that differs between reruns).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import slam_gym  # noqa: F401
+from agents.policies import FrontierExplorer, PlanFollower, RandomWalk, WallFollower
+from agents.routes import CORRIDOR_LOOP
+from slam_gym.config import OBSERVATION_KEYS
+
+SCRIPTED = ("random", "wall", "frontier", "plan")
+POLICY_KEYS = OBSERVATION_KEYS + ("ranges",)
+
+
+def make_policy(name: str, seed: int):
+    """A policy by name: one of ``SCRIPTED`` or ``ppo:PATH`` (a model saved by ``slam-gym train``)."""
+    if name == "random":
+        return RandomWalk(seed=seed)
+    if name == "wall":
+        return WallFollower()
+    if name == "frontier":
+        return FrontierExplorer(seed=seed)
+    if name == "plan":
+        return PlanFollower(CORRIDOR_LOOP, pose_source="estimate")
+    if name.startswith("ppo:"):
+        from agents.rl import PPOPolicy
+
+        return PPOPolicy(name[4:])
+    raise ValueError(f"unknown policy {name!r}; choose from {', '.join(SCRIPTED)} or ppo:PATH")
+
+
+def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int) -> list[dict]:
+    agent = make_policy(policy, seed)
+    env_kwargs = dict(config)
+    env_kwargs.update(getattr(agent, "env_kwargs", {}))
+    env_kwargs.setdefault("observation_keys", POLICY_KEYS)
+    env = gym.make("ScoutSLAM-v0", layout=layout, max_episode_steps=max_steps, **env_kwargs)
+    obs, info = env.reset(seed=seed)
+    agent.reset(seed)
+    totals = {"collisions": 0, "relocations": 0, "false_associations": 0, "kidnaps": 0}
+    map_errors, pose_errors, reward = [], [], 0.0
+    start = time.perf_counter()
+    steps = 0
+    for steps in range(1, max_steps + 1):
+        obs, r, terminated, truncated, info = env.step(agent.act(obs, info))
+        reward += r
+        totals["collisions"] += info["collision"]
+        totals["relocations"] += info["relocalized"]
+        totals["false_associations"] += info["n_false_associations"]
+        totals["kidnaps"] += info["kidnapped"]
+        map_errors.append(info["map_error"])
+        pose_errors.append(info["pose_error"])
+        if terminated or truncated:
+            break
+    elapsed = time.perf_counter() - start
+    base = env.unwrapped
+    area = float(base.world.occupancy.reachable.sum() * base.world.occupancy.cell_area)
+    env.close()
+    return [{
+        "coverage": info["coverage"],
+        "area_seen_m2": info["coverage"] * area,
+        "final_map_error": info["map_error"],
+        "mean_map_error": float(np.mean(map_errors)),
+        "final_pose_error": info["pose_error"],
+        "mean_pose_error": float(np.mean(pose_errors)),
+        "n_features": info["n_features"],
+        "return": float(reward),
+        "steps": steps,
+        "steps_per_second": steps / max(elapsed, 1e-9),
+        **totals,
+    }]
+
+
+METRICS = ("coverage", "area_seen_m2", "final_map_error", "mean_map_error", "final_pose_error", "collisions",
+           "relocations", "false_associations", "steps_per_second")
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Mean and SD of each metric per (policy, layout, config)."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["policy"], row["layout"], json.dumps(row["config"], sort_keys=True)), []).append(row)
+    out = []
+    for (policy, layout, config), rs in sorted(groups.items()):
+        entry = {"policy": policy, "layout": layout, "config": config, "episodes": len(rs)}
+        for m in METRICS:
+            values = np.array([r[m] for r in rs], dtype=float)
+            entry[m] = float(values.mean())
+            entry[m + "_sd"] = float(values.std())
+        out.append(entry)
+    return out
+
+
+def markdown_table(summary: list[dict]) -> str:
+    head = "| policy | layout | config | episodes | coverage | final map error (m) | final pose error (m) | collisions |"
+    lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for s in summary:
+        lines.append(
+            f"| {s['policy']} | {s['layout']} | {s['config']} | {s['episodes']} | {s['coverage']:.3f} +- {s['coverage_sd']:.3f}"
+            f" | {s['final_map_error']:.3f} +- {s['final_map_error_sd']:.3f} | {s['final_pose_error']:.3f} +- "
+            f"{s['final_pose_error_sd']:.3f} | {s['collisions']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-9', '3', or '0,2,5' (ranges inclusive)."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+    except ValueError:
+        raise ValueError(f"--seeds {text!r}: use a range like 0-9, a number, or a comma list") from None
+    if any(s < 0 for s in seeds):
+        raise ValueError(f"--seeds {text!r}: seeds must be non-negative")
+    return seeds
+
+
+def parse_config(text: str) -> dict:
+    """'key=value,key=value' with values parsed as JSON where possible (numbers, null, true, [lists]);
+    lists become tuples (``camera_shape=[36,64]``)."""
+    import re
+
+    config = {}
+    # Split on commas outside brackets, so list values like camera_shape=[36,64] stay whole.
+    for item in filter(None, (p.strip() for p in re.split(r",(?![^\[]*\])", text))):
+        if "=" not in item:
+            raise ValueError(f"--config {text!r}: expected key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            parsed = value
+        config[key] = tuple(parsed) if isinstance(parsed, list) else parsed
+    return config
+
+
+def episode_tasks(policies, layouts, seeds, configs, max_steps):
+    for policy in policies:
+        for layout in layouts:
+            for config in configs:
+                for seed in seeds:
+                    key = {"policy": policy, "layout": layout, "seed": seed, "config": config, "max_steps": max_steps}
+                    yield key, run_episode, dict(key)
+
+
+def check_layout(layout: str) -> str:
+    if layout not in ("office", "random") and not os.path.isfile(layout):
+        raise ValueError(f"unknown layout {layout!r}; choose office, random or a .layout file")
+    return layout

@@ -1,0 +1,110 @@
+"""The evaluation runner (resume, backends, bad arguments) and the PPO baseline."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from agents.evaluation import parse_seeds
+from slam_gym.cli import main
+
+FAST = ["--config", "slam=odometry,camera_shape=[36,64]", "--max-steps", "60"]
+
+
+def _rows(path):
+    return [json.loads(line) for line in open(path)]
+
+
+def _comparable(row):
+    return {k: v for k, v in row.items() if k != "steps_per_second"}
+
+
+def test_eval_writes_one_line_per_episode_with_the_required_fields(tmp_path):
+    out = tmp_path / "ev"
+    assert main(["eval", "--policy", "random,frontier", "--layout", "office,random", "--seeds", "0-1",
+                 "--workers", "2", "--out", str(out)] + FAST) == 0
+    rows = _rows(out / "episodes.jsonl")
+    assert len(rows) == 2 * 2 * 2
+    for row in rows:
+        for key in ("policy", "layout", "seed", "config", "coverage", "final_map_error", "collisions"):
+            assert key in row
+        assert 0.0 < row["coverage"] <= 1.0
+    assert "| frontier | office |" in (out / "summary.md").read_text()
+
+
+def test_interrupted_eval_resumes_without_repeating(tmp_path):
+    out = tmp_path / "ev"
+    cmd = [sys.executable, "-m", "slam_gym", "eval", "--policy", "random", "--seeds", "0-5", "--workers", "1",
+           "--out", str(out)] + FAST
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    stream = out / "episodes.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not stream.exists() or len(stream.read_text().splitlines()) < 2):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = _rows(stream)
+    assert 2 <= len(before) < 6
+    assert main(["eval", "--policy", "random", "--seeds", "0-5", "--workers", "1", "--out", str(out)] + FAST) == 0
+    after = _rows(stream)
+    assert sorted(r["seed"] for r in after) == list(range(6))  # each episode exactly once
+    assert [_comparable(r) for r in after[: len(before)]] == [_comparable(r) for r in before]
+    # A finished episode rerun from scratch gives the same row (seeded), bar the wall clock.
+    fresh = tmp_path / "fresh"
+    main(["eval", "--policy", "random", "--seeds", "0", "--workers", "1", "--out", str(fresh)] + FAST)
+    assert _comparable(_rows(fresh / "episodes.jsonl")[0]) == _comparable(next(r for r in after if r["seed"] == 0))
+
+
+def test_local_and_ray_backends_agree(tmp_path):
+    pytest.importorskip("ray")
+    args = ["eval", "--policy", "random", "--seeds", "0-1", "--workers", "2"] + FAST
+    assert main(args + ["--out", str(tmp_path / "local")]) == 0
+    assert main(args + ["--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    key = lambda r: r["seed"]  # noqa: E731
+    local = sorted(map(_comparable, _rows(tmp_path / "local" / "episodes.jsonl")), key=key)
+    ray_rows = sorted(map(_comparable, _rows(tmp_path / "ray" / "episodes.jsonl")), key=key)
+    assert local == ray_rows
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--policy", "teleporter"], "unknown policy"),
+        (["--layout", "castle"], "unknown layout"),
+        (["--seeds", "3-1"], "seeds"),
+        (["--seeds", "a-b"], "seeds"),
+        (["--config", "slam=fastslam"], "slam"),
+        (["--policy", "ppo:/nonexistent/model"], "no saved model"),
+    ],
+)
+def test_bad_eval_arguments_are_clear_errors(argv, message, tmp_path):
+    with pytest.raises(SystemExit, match=message):
+        main(["eval", "--out", str(tmp_path)] + argv)
+
+
+def test_seed_ranges():
+    assert parse_seeds("0-3") == [0, 1, 2, 3] and parse_seeds("2,5") == [2, 5] and parse_seeds("7") == [7]
+
+
+def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents.rl import PPOPolicy
+
+    out = tmp_path / "ppo"
+    assert main(["train", "--timesteps", "256", "--envs", "1", "--max-steps", "64", "--config",
+                 "slam=odometry,camera_shape=[36,64]", "--out", str(out)]) == 0
+    assert not [p for p in os.listdir(out) if p.startswith(".ppo-")]  # no half-written temp file
+    policy = PPOPolicy(str(out / "ppo_model.zip"))
+    import gymnasium as gym
+
+    env = gym.make("ScoutSLAM-v0", **policy.env_kwargs)
+    obs, info = env.reset(seed=0)
+    action = policy.act(obs, info)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    assert main(["eval", "--policy", f"ppo:{out / 'ppo_model.zip'}", "--seeds", "0", "--workers", "1",
+                 "--out", str(tmp_path / "ev")] + FAST) == 0
