@@ -1,7 +1,8 @@
 """The first paper's relocation experiment (sec. V, Table 1): kidnap a mapping robot, measure
 where it believes it is when it relocates.
 
-An episode drives the office corridor loop once and a half to map it (``mapping_steps``), then
+An episode maps the office (``route="loop"``: the corridor loop once and a half, ``mapping_steps``;
+``route="tour"``: the whole office tour through twelve rooms, so a memory limit of 80 binds), then
 kidnaps the robot every ``kidnap_every`` steps to a random point of the mapped corridor with a
 random heading (the plan resumes towards the next corner). For each kidnap the trial records the
 first ``relocalized`` step within ``window`` steps and the signed error of the estimate then (x and
@@ -19,7 +20,7 @@ import numpy as np
 
 import slam_gym  # noqa: F401
 from agents.policies import PlanFollower
-from agents.routes import CORRIDOR_LOOP, corridor_loop_point
+from agents.routes import CORRIDOR_LOOP, OFFICE_TOUR, corridor_loop_point
 
 
 def run_episode(
@@ -31,14 +32,17 @@ def run_episode(
     kidnap_every: int = 150,
     window: int = 100,
     success_radius: float = 0.5,
+    route: str = "loop",
     **env_kwargs,
 ) -> list[dict]:
+    if route not in ("loop", "tour"):
+        raise ValueError(f"route={route!r}; choose 'loop' or 'tour'")
     env = gym.make(
         "ScoutSLAM-v0",
         feature_distinctiveness=feature_distinctiveness,
         memory_limit=memory_limit,
         observation_keys=("pose_estimate",),
-        max_episode_steps=mapping_steps + n_kidnaps * kidnap_every + 10,
+        max_episode_steps=100_000,
         **env_kwargs,
     )
     base = env.unwrapped
@@ -46,7 +50,12 @@ def run_episode(
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng([seed, 7])
     rows, start = [], time.perf_counter()
-    for _ in range(mapping_steps):
+    if route == "tour":
+        tour = PlanFollower(OFFICE_TOUR, pose_source="truth", loop=False)
+        while not tour.done:
+            obs, _, _, _, info = env.step(tour.act(obs, info))
+        policy.index = 0
+    for _ in range(mapping_steps if route == "loop" else 0):
         obs, _, _, _, info = env.step(policy.act(obs, info))
     for k in range(n_kidnaps):
         point, corner = corridor_loop_point(rng)
@@ -65,7 +74,7 @@ def run_episode(
                          abs(math.remainder(est[2] - info["true_pose"][2], 2 * math.pi)))
         row = {
             "seed": seed, "kidnap": k, "feature_distinctiveness": feature_distinctiveness,
-            "memory_limit": memory_limit, "jump_m": float(np.hypot(*(point - before[:2]))),
+            "memory_limit": memory_limit, "route": route, "jump_m": float(np.hypot(*(point - before[:2]))),
             "n_features": info["n_features"], "step_ms": float(np.mean(slam_ms)),
         }
         if found is None:

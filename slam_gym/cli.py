@@ -230,11 +230,13 @@ def memory(args: argparse.Namespace) -> int:
     write_png(os.path.join(args.out, "fig3_maps.png"), np.vstack(frames))
     # Fig. 4: relocation with a limit of 80 vs none.
     reloc = run_tasks(
-        [({"seed": s, "feature_distinctiveness": "distinct", "memory_limit": k, "kidnaps_per_episode": args.kidnaps},
-          relocation_trials.run_episode, {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps})
+        [({"seed": s, "feature_distinctiveness": "distinct", "memory_limit": k, "kidnaps_per_episode": args.kidnaps,
+           "route": "tour"},
+          relocation_trials.run_episode, {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps, "route": "tour"})
          for k in (80, None) for s in range(args.episodes)],
         os.path.join(args.out, "fig4_relocation.jsonl"),
-        ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode"), args.workers, "fig. 4 episodes")
+        ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode", "route"), args.workers,
+        "fig. 4 episodes")
     fig4 = relocation_trials.summarize(reloc)
     write_json(os.path.join(args.out, "memory_summary.json"), {"fig2_fig3": summary, "fig4": fig4})
     print("| memory limit | SLAM ms/step | final map error (m) | features | forgotten |")

@@ -1,0 +1,53 @@
+"""Evaluation throughput (episodes per minute with 1 and 2 workers) and PPO training steps/s.
+
+The peer of each figure is the same work measured in the same run: 2 workers against 1, and PPO
+on 2 vectorised environments against 1. Usage:
+
+    python benchmarks/eval_throughput.py [--episodes 8] [--max-steps 300] [--ppo-steps 4096]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+from agents.evaluation import episode_tasks
+from agents.runner import run_tasks
+
+
+def episodes_per_minute(workers: int, episodes: int, max_steps: int) -> float:
+    tasks = list(episode_tasks(["frontier"], ["office"], list(range(episodes)), [{}], max_steps))
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        run_tasks(tasks, f"{out}/episodes.jsonl", ("policy", "layout", "seed", "config", "max_steps"), workers)
+        return episodes / (time.perf_counter() - start) * 60.0
+
+
+def ppo_steps_per_second(n_envs: int, steps: int) -> float:
+    from agents.rl import train
+
+    with tempfile.TemporaryDirectory() as out:
+        return train(steps, 0, out, n_envs=n_envs)["steps_per_second"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--max-steps", type=int, default=300)
+    parser.add_argument("--ppo-steps", type=int, default=4096)
+    args = parser.parse_args()
+    one = episodes_per_minute(1, args.episodes, args.max_steps)
+    two = episodes_per_minute(2, args.episodes, args.max_steps)
+    print(f"eval, frontier explorer, default config, {args.max_steps}-step episodes:")
+    print(f"  1 worker  {one:7.1f} episodes/min")
+    print(f"  2 workers {two:7.1f} episodes/min   ratio {two / one:.2f}x")
+    p1 = ppo_steps_per_second(1, args.ppo_steps)
+    p2 = ppo_steps_per_second(2, args.ppo_steps)
+    print("PPO training (MLP on the flat observation, default config):")
+    print(f"  1 env  {p1:7.1f} steps/s")
+    print(f"  2 envs {p2:7.1f} steps/s   ratio {p2 / p1:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
