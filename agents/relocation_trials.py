@@ -33,6 +33,7 @@ def run_episode(
     window: int = 100,
     success_radius: float = 0.5,
     route: str = "loop",
+    tour_fraction: float = 1.0,
     **env_kwargs,
 ) -> list[dict]:
     if route not in ("loop", "tour"):
@@ -51,7 +52,8 @@ def run_episode(
     rng = np.random.default_rng([seed, 7])
     rows, start = [], time.perf_counter()
     if route == "tour":
-        tour = PlanFollower(OFFICE_TOUR, pose_source="truth", loop=False)
+        legs = max(2, int(round(tour_fraction * len(OFFICE_TOUR))))
+        tour = PlanFollower(OFFICE_TOUR[:legs], pose_source="truth", loop=False)
         while not tour.done:
             obs, _, _, _, info = env.step(tour.act(obs, info))
         policy.index = 0

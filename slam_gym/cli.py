@@ -231,11 +231,12 @@ def memory(args: argparse.Namespace) -> int:
     # Fig. 4: relocation with a limit of 80 vs none.
     reloc = run_tasks(
         [({"seed": s, "feature_distinctiveness": "distinct", "memory_limit": k, "kidnaps_per_episode": args.kidnaps,
-           "route": "tour"},
-          relocation_trials.run_episode, {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps, "route": "tour"})
+           "route": "tour", "tour_fraction": args.laps},
+          relocation_trials.run_episode,
+          {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps, "route": "tour", "tour_fraction": min(args.laps, 1.0)})
          for k in (80, None) for s in range(args.episodes)],
         os.path.join(args.out, "fig4_relocation.jsonl"),
-        ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode", "route"), args.workers,
+        ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode", "route", "tour_fraction"), args.workers,
         "fig. 4 episodes")
     fig4 = relocation_trials.summarize(reloc)
     write_json(os.path.join(args.out, "memory_summary.json"), {"fig2_fig3": summary, "fig4": fig4})
