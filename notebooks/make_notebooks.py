@@ -1,0 +1,367 @@
+"""Regenerate the example notebooks (outputs empty): ``python notebooks/make_notebooks.py``.
+
+Each notebook runs one experiment top to bottom with small settings (well under a minute);
+``tests/test_notebooks.py`` executes them all.
+"""
+
+from __future__ import annotations
+
+import os
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+SETUP = """\
+%matplotlib inline
+import os
+import sys
+
+# Let the notebook run from a checkout without `pip install -e .` (and from any working directory).
+for _root in (os.getcwd(), os.path.abspath(".."), os.environ.get("SLAM_GYM_ROOT", "")):
+    if _root and os.path.isdir(os.path.join(_root, "agents")) and _root not in sys.path:
+        sys.path.insert(0, _root)
+
+import matplotlib.pyplot as plt
+import numpy as np
+"""
+
+
+def md(text: str):
+    return new_markdown_cell(text.strip("\n"))
+
+
+def code(text: str):
+    return new_code_cell(text.strip("\n"))
+
+
+NOTEBOOKS: dict[str, list] = {}
+
+NOTEBOOKS["quickstart.ipynb"] = [
+    md("""
+# Quickstart: `ScoutSLAM-v0`
+
+One short episode of the frontier explorer (`agents.policies.FrontierExplorer`) in the default
+configuration (feature EKF SLAM in the office layout): the top-down render, the ring-camera image
+and the `info` metrics (`pose_error`, `map_error`, `coverage`) over time.
+
+Full-size version (2000 steps, writes `out/demo/map.png`, `ring.png`, `summary.json`):
+
+```
+slam-gym demo
+```
+"""),
+    code(SETUP),
+    code("""
+import gymnasium as gym
+
+import slam_gym  # noqa: F401  (registers ScoutSLAM-v0)
+from agents.policies import FrontierExplorer
+from slam_gym.config import OBSERVATION_KEYS
+
+STEPS = 300  # small; `slam-gym demo` runs 2000
+keys = OBSERVATION_KEYS + ("ranges",)  # the frontier explorer needs the range scan
+env = gym.make("ScoutSLAM-v0", render_mode="rgb_array", observation_keys=keys, max_episode_steps=STEPS)
+policy = FrontierExplorer(seed=0)
+obs, info = env.reset(seed=0)
+print("observation keys:", list(obs))
+print("action space:", env.action_space)
+"""),
+    code("""
+history = {"pose_error": [], "map_error": [], "coverage": []}
+for step in range(STEPS):
+    obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+    for key in history:
+        history[key].append(info[key])
+    if terminated or truncated:
+        break
+print(f"{step + 1} steps: coverage {info['coverage']:.1%}, pose error {info['pose_error']:.3f} m, "
+      f"map error {info['map_error']:.3f} m, {info['n_features']} features")
+"""),
+    md("The top-down render: walls, features, true (green) and estimated (red) paths, ring strip below."),
+    code("""
+frame = env.render()
+fig, ax = plt.subplots(figsize=(8, 6))
+ax.imshow(frame)
+ax.set_axis_off()
+ax.set_title(f"env.render() after {step + 1} steps")
+plt.show()
+"""),
+    md("The ring camera: column c looks at heading + 2 pi c / W."),
+    code("""
+fig, ax = plt.subplots(figsize=(10, 2))
+ax.imshow(obs["image"], aspect="auto")
+ax.set_xlabel("column (bearing)")
+ax.set_yticks([])
+ax.set_title("obs['image'] (ring camera)")
+plt.show()
+"""),
+    code("""
+fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+t = np.arange(1, len(history["coverage"]) + 1)
+for ax, (key, unit) in zip(axes, (("pose_error", "m"), ("map_error", "m"), ("coverage", "fraction"))):
+    ax.plot(t, history[key])
+    ax.set_xlabel("step")
+    ax.set_ylabel(f"{key} ({unit})")
+    ax.set_title(key)
+fig.tight_layout()
+plt.show()
+env.close()
+"""),
+]
+
+NOTEBOOKS["relocation.ipynb"] = [
+    md("""
+# Relocation after kidnapping (first paper, Table 1)
+
+The robot maps the office corridor loop, is then teleported ("kidnapped") without the SLAM being
+told, and has to relocate itself; the relocation error (x, y) is compared for *distinct* vs
+*normal* (ambiguous) features. Here: **one episode per feature mode, 2 kidnaps each** — far too
+few for the statistics; the numbers only show the pipeline.
+
+Full-size version (20 episodes x 5 kidnaps per mode; writes `out/relocation/table1.md`, CSV, PNG):
+
+```
+slam-gym relocation
+```
+"""),
+    code(SETUP),
+    code("""
+from agents import relocation_trials as trials
+
+# The paper's Table 1: (mean, SD) of the relocation error in x and y (m).
+PAPER_TABLE_1 = {"normal": ((-1.30, 20.73), (-0.58, 26.74)), "distinct": ((-0.12, 0.41), (0.09, 0.39))}
+
+rows = []
+for mode in ("distinct", "normal"):
+    rows += trials.run_episode(0, feature_distinctiveness=mode, n_kidnaps=2, mapping_steps=1300)
+for row in rows:
+    print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
+"""),
+    code("""
+summary = trials.summarize(rows)
+
+
+def fmt(mean, sd):
+    return "n/a" if mean is None else f"{mean:+.3f} +- {sd:.3f}"
+
+
+header = ("features", "x error (m)", "y error (m)", "success", "kidnaps", "paper x (m)", "paper y (m)")
+lines = [header]
+for key, row in summary.items():
+    (px, psx), (py, psy) = PAPER_TABLE_1[key.split(",")[0]]
+    lines.append((key, fmt(row["error_x_mean"], row["error_x_sd"]), fmt(row["error_y_mean"], row["error_y_sd"]),
+                  f"{row['success_rate']:.0%}", str(row["kidnaps"]), f"{px:+.2f} +- {psx:.2f}", f"{py:+.2f} +- {psy:.2f}"))
+widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+for i, line in enumerate(lines):
+    print("| " + " | ".join(cell.ljust(w) for cell, w in zip(line, widths)) + " |")
+    if i == 0:
+        print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+"""),
+    code("""
+fig, ax = plt.subplots(figsize=(5, 4.6))
+for mode, colour in (("distinct", "C0"), ("normal", "C1")):
+    pts = [(r["error_x"], r["error_y"]) for r in rows
+           if r["feature_distinctiveness"] == mode and r["error_x"] is not None]
+    if pts:
+        x, y = zip(*pts)
+        ax.scatter(x, y, s=30, color=colour, label=f"{mode} ({len(pts)})", alpha=0.8)
+ax.axhline(0, color="0.8", lw=0.8)
+ax.axvline(0, color="0.8", lw=0.8)
+ax.set_xlabel("relocation error x (m)")
+ax.set_ylabel("relocation error y (m)")
+ax.set_title("Relocation after kidnapping (cf. Table 1)")
+ax.legend()
+plt.show()
+"""),
+]
+
+NOTEBOOKS["memory.ipynb"] = [
+    md("""
+# Feature memory limit: time and map error (first paper, Figs. 2-4)
+
+The SLAM keeps at most `memory_limit` features (forgetting stale ones with
+`freshness_probability`); a smaller memory makes each step cheaper but can cost map accuracy.
+Here: **one 0.3-lap office tour** for limits 20, 80 and no limit, the time per step and map error
+against the limit (cf. Fig. 2), and the map rendered with a limit of 80 (cf. Fig. 3).
+
+Full-size version (limits 20..140, 3 full tours each, the maps of Fig. 3 and the relocation runs of
+Fig. 4; writes `out/memory/`):
+
+```
+slam-gym memory
+```
+"""),
+    code(SETUP),
+    code("""
+from agents import memory_trials as trials
+
+LIMITS = (20, 80, None)
+rows = []
+for limit in LIMITS:
+    row = trials.run_tour(0, limit, laps=0.3, render=(limit == 80))[0]
+    rows.append(row)
+    print(f"limit {limit}: {row['steps']} steps, {row['slam_ms_mean']:.2f} ms/step, "
+          f"final map error {row['final_map_error']:.3f} m, {row['n_features']} features, "
+          f"{row['n_forgotten']} forgotten")
+"""),
+    code("""
+summary = trials.summarize(rows)
+labels = list(summary)  # '20', '80', 'none'
+fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+axes[0].bar(labels, [summary[k]["slam_ms_mean"]["mean"] for k in labels], color="C0")
+axes[0].set_xlabel("memory limit (# of features)")
+axes[0].set_ylabel("mean SLAM time per step (ms)")
+axes[0].set_title("time per step (cf. Fig. 2)")
+axes[1].bar(labels, [summary[k]["final_map_error"]["mean"] for k in labels], color="C3")
+axes[1].set_xlabel("memory limit (# of features)")
+axes[1].set_ylabel("final map error (m)")
+axes[1].set_title("map error vs memory limit")
+fig.tight_layout()
+plt.show()
+"""),
+    md("""
+With only 0.3 laps the SLAM maps fewer than 80 features, so a limit of 80 never binds and gives
+the same map as no limit; only the limit of 20 forgets features here. The full tour
+(`slam-gym memory`, `laps=1.0`) maps enough features for the larger limits to matter. The time per
+step is wall-clock and noisy on a loaded machine.
+"""),
+    md("The map after the tour with `memory_limit=80` (`run_tour(..., render=True)` returns `row['frame']`; cf. Fig. 3):"),
+    code("""
+frame = next(r["frame"] for r in rows if r["memory_limit"] == 80)
+fig, ax = plt.subplots(figsize=(8, 6))
+ax.imshow(frame)
+ax.set_axis_off()
+ax.set_title("memory_limit=80, 0.3 laps")
+plt.show()
+"""),
+]
+
+NOTEBOOKS["estimators_vs_noise.ipynb"] = [
+    md("""
+# Pose-graph estimators vs odometric noise (second paper, Fig. 6)
+
+A recorded office path is turned into a pose graph with encoder noise of a given SD (deg/s) and
+revisit (place-recognition) constraints, then solved by batch ML, spring ML and the IEKF; the
+landmark placement error is compared with odometry alone. Here: **2 paths at 20 and 80 deg/s**.
+
+Full-size version (100 paths, 10..120 deg/s; writes `out/noise_sweep/fig6_noise_sweep.png`,
+`fig6_table.md`, CSV, JSON):
+
+```
+slam-gym noise-sweep
+```
+"""),
+    code(SETUP),
+    code("""
+from agents import noise_sweep as sweep
+
+LEVELS = (20, 80)
+rows = []
+for k in range(2):
+    rows += sweep.run_path(k, levels=LEVELS)
+summary = sweep.summarize(rows)
+methods = [m for m in ("odometry", "batch", "spring", "iekf") if m in summary]
+print("| noise (deg/s) | " + " | ".join(methods) + " |")
+print("|" + " --- |" * (len(methods) + 1))
+for level in LEVELS:
+    cells = [f"{summary[m][str(float(level))]['mean']:.3f} +- {summary[m][str(float(level))]['sd']:.3f}"
+             for m in methods if str(float(level)) in summary[m]]
+    print(f"| {level} | " + " | ".join(cells) + " |")
+"""),
+    code("""
+styles = {"batch": ("batch ML", "C0"), "spring": ("spring ML", "C1"), "iekf": ("IEKF", "C2"),
+          "odometry": ("odometry only", "0.6")}
+fig, ax = plt.subplots(figsize=(6.4, 4.2))
+for est, (label, colour) in styles.items():
+    if est not in summary:
+        continue
+    levels = sorted(summary[est], key=float)
+    x = np.array([float(v) for v in levels])
+    mean = np.array([summary[est][v]["mean"] for v in levels])
+    sd = np.array([summary[est][v]["sd"] for v in levels])
+    ax.errorbar(x, mean, yerr=sd, fmt="o-", color=colour, label=label, capsize=3)
+ax.set_xlabel("encoder noise SD (deg/s)")
+ax.set_ylabel("landmark placement error (m, RMS)")
+ax.set_title("Estimators vs odometric noise (cf. Fig. 6)")
+ax.set_ylim(bottom=0)
+ax.legend()
+plt.show()
+"""),
+    md("`agents.noise_sweep.plot` draws the same figure into a PNG (what `slam-gym noise-sweep` writes):"),
+    code("""
+from IPython.display import Image, display
+
+sweep.plot(summary, "fig6_noise_sweep.png")
+display(Image("fig6_noise_sweep.png"))
+"""),
+]
+
+NOTEBOOKS["rl_exploration.ipynb"] = [
+    md("""
+# PPO exploration baseline vs scripted policies
+
+Trains a PPO policy (stable-baselines3) on `ScoutSLAM-v0` with dead-reckoning SLAM
+(`slam="odometry"`), then compares the coverage it reaches on a short episode with the random
+walk and the frontier explorer.
+
+**This is a smoke-size run (512 timesteps, 64-step training episodes): the PPO policy is
+essentially untrained.** A real baseline needs far more timesteps, e.g.
+
+```
+slam-gym train --timesteps 50000 --config slam=odometry
+slam-gym eval --policy ppo:out/train/ppo_model.zip,frontier,random --seeds 0-4 --config slam=odometry
+```
+"""),
+    code(SETUP),
+    code("""
+import tempfile
+
+from agents import evaluation, rl
+
+out = tempfile.mkdtemp(prefix="slam_gym_ppo_")
+summary = rl.train(timesteps=512, seed=0, out=out, n_envs=1, config={"slam": "odometry"}, max_episode_steps=64)
+print(f"trained for {summary['timesteps']} steps in {summary['train_seconds']:.1f} s; saved {summary['model']}")
+"""),
+    code("""
+CONFIG = {"slam": "odometry"}
+policies = [f"ppo:{summary['model']}", "random", "frontier"]
+results = {}
+for name in policies:
+    results[name] = evaluation.run_episode(name, "office", 0, CONFIG, max_steps=100)[0]
+    r = results[name]
+    print(f"{name:>40}: coverage {r['coverage']:.1%} ({r['area_seen_m2']:.1f} m^2), "
+          f"collisions {r['collisions']}, return {r['return']:.2f}")
+"""),
+    code("""
+labels = ["PPO (512 steps)" if n.startswith("ppo:") else n for n in policies]
+fig, ax = plt.subplots(figsize=(6, 3.6))
+ax.bar(labels, [100 * results[n]["coverage"] for n in policies], color=["C2", "0.6", "C0"])
+ax.set_ylabel("coverage after 100 steps (%)")
+ax.set_title("Exploration coverage, office, seed 0")
+plt.show()
+"""),
+]
+
+
+def build(directory: str = HERE) -> list[str]:
+    paths = []
+    for name, cells in NOTEBOOKS.items():
+        for i, cell in enumerate(cells):
+            cell["id"] = f"{name.split('.')[0].replace('_', '-')}-{i}"  # stable ids: regenerating gives no diff
+        nb = new_notebook(cells=cells, metadata={
+            "kernelspec": {"display_name": "Python 3", "language": "python", "name": "python3"},
+            "language_info": {"name": "python"},
+        })
+        nbformat.validate(nb)
+        path = os.path.join(directory, name)
+        with open(path, "w", encoding="utf-8") as fh:
+            nbformat.write(nb, fh)
+        paths.append(path)
+    return paths
+
+
+if __name__ == "__main__":
+    for p in build():
+        print("wrote", p)
