@@ -9,6 +9,7 @@ skips the tasks whose key is already there: it resumes instead of repeating.
 
 from __future__ import annotations
 
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from slam_gym.results_io import Progress, append_jsonl, read_jsonl
@@ -62,7 +63,9 @@ def run_tasks(
         for key, fn, kw in todo:
             record(key, fn(**kw))
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # Spawned, not forked: a parent that has loaded torch (a PPO policy) or OpenCV threads
+        # deadlocks forked workers.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(fn, **kw): key for key, fn, kw in todo}
             for future in as_completed(futures):
                 record(futures[future], future.result())

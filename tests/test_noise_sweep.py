@@ -55,3 +55,17 @@ def test_cli_writes_results_and_resumes(tmp_path, capsys):
 def test_bad_levels_are_clear_errors(tmp_path):
     with pytest.raises(SystemExit, match="levels"):
         main(["noise-sweep", "--levels", "ten", "--out", str(tmp_path)])
+
+
+def test_batch_converges_from_a_poor_odometry_start_at_high_noise():
+    """Path 5 at 120 deg/s: plain LM stalls at a cost in the thousands; the line search reaches
+    the optimum (the same cost as batch started from the spring equilibrium)."""
+    from slam_gym.posegraph import optimize
+
+    path = sweep.record_path(5)
+    graph = sweep.noisy_graph(path, 120, np.random.default_rng([0, 5, 120]), RobotConfig())
+    reference = optimize(graph.with_poses(optimize(graph, method="spring").poses), method="batch")
+    result = optimize(graph, method="batch")
+    assert result.converged and result.cost <= 1.05 * reference.cost
+    stalled = optimize(graph, method="batch", line_search=0)
+    assert stalled.cost > 10 * reference.cost
