@@ -193,6 +193,7 @@ class FeatureSLAM:
             max_hypotheses=c.relocation_max_hypotheses, min_support=c.relocation_min_support,
             min_inlier_fraction=c.relocation_min_inlier_fraction, ambiguity_margin=c.relocation_ambiguity_margin,
             pose_std=c.relocation_pose_std, confidence=c.joint_confidence)
+        self._false_alarm_gate = float(chi2_threshold(0.999, 3))
         self.reset(np.zeros(3))
 
     # ------------------------------------------------------------------ lifecycle
@@ -212,6 +213,7 @@ class FeatureSLAM:
         self.next_handle = 0
         self.t = 0
         self.lost = False
+        self._lost_since = 0
         self._index: MapIndex | None = None
         self._scans: list = []  # scans held back while suspicious or lost, for multi-scan relocation
         return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
@@ -252,6 +254,7 @@ class FeatureSLAM:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious):
                 self.lost = True
+                self._lost_since = self.t
                 self._index = None
                 return self._try_relocate(z, attrs, R, known_ids)
         if suspicious:
@@ -410,7 +413,18 @@ class FeatureSLAM:
             res = relocate(z_acc, a_acc, R, self._index, self.sensor, self.reloc_params, self.rng)
         if not res.success:
             return self._report(none, np.zeros(m, bool), lost=True)
-        self.ekf.reset_pose(res.pose, res.pose_cov)
+        # A proof found within a few scans of losing track that lands where the filter already
+        # believed it was (within both uncertainties) was a false alarm, e.g. a map thinned by
+        # forgetting: keep the filter, with its pose-map correlations, and report no relocation.
+        # (A long loss ending where dead reckoning says, a kidnap and a return, still counts.)
+        prior, prior_cov = self.ekf.x[:3].copy(), self.ekf.P[:3, :3]
+        d = res.pose - prior
+        d[2] = wrap_angle(d[2])
+        consistent = float(d @ np.linalg.solve(prior_cov + res.pose_cov, d)) <= self._false_alarm_gate
+        brief = self.t - self._lost_since <= self.config.kidnap_consecutive + self.config.relocation_scans
+        moved = not (consistent and brief)
+        if moved:
+            self.ekf.reset_pose(res.pose, res.pose_cov)
         self.lost = False
         self._index = None
         self._scans = []
@@ -422,7 +436,7 @@ class FeatureSLAM:
         idx = assoc[paired]
         nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]))
         self._after_update(assoc, z, attrs)
-        return self._report(assoc, np.zeros(m, bool), relocalized=True, nis=nis)
+        return self._report(assoc, np.zeros(m, bool), relocalized=moved, nis=nis)
 
     # ------------------------------------------------------------------ map maintenance
     def _after_update(self, assoc, z, attrs):
