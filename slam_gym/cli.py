@@ -74,7 +74,7 @@ def noise_sweep(args: argparse.Namespace) -> int:
     tasks = [({"path": k, "seed": args.seed, "levels": levels}, sweep.run_path,
               {"index": k, "seed": args.seed, "levels": levels}) for k in range(args.paths)]
     rows = run_tasks(tasks, os.path.join(args.out, "noise_sweep.jsonl"), ("path", "seed", "levels"),
-                     args.workers, "noise-sweep paths")
+                     args.workers, "noise-sweep paths", backend=args.backend, address=args.address)
     summary = sweep.summarize(rows)
     write_csv(os.path.join(args.out, "noise_sweep.csv"), rows)
     table = {
@@ -141,8 +141,12 @@ def train(args: argparse.Namespace) -> int:
         config = evaluation.parse_config(args.config) if args.config else {}
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
-    summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
-                       config=config, max_episode_steps=args.max_steps)
+    keys = tuple(k.strip() for k in args.keys.split(",") if k.strip())
+    try:
+        summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
+                           keys=keys, config=config, max_episode_steps=args.max_steps)
+    except ValueError as exc:
+        raise SystemExit(f"slam-gym train: {exc}") from None
     print(f"trained PPO for {args.timesteps} steps in {summary['train_seconds']:.0f} s "
           f"({summary['steps_per_second']:.0f} steps/s); saved {summary['model']}")
     print(f"evaluate it with: slam-gym eval --policy ppo:{summary['model']},frontier,random --seeds 0-4")
@@ -165,7 +169,7 @@ def relocation(args: argparse.Namespace) -> int:
              for m in modes for s in range(args.episodes)]
     rows = run_tasks(tasks, os.path.join(args.out, "relocation.jsonl"),
                      ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode"), args.workers,
-                     "relocation episodes")
+                     "relocation episodes", backend=args.backend, address=args.address)
     summary = trials.summarize(rows)
     write_csv(os.path.join(args.out, "relocation.csv"), rows)
     write_json(os.path.join(args.out, "table1.json"), {"ours": summary, "paper": PAPER_TABLE_1})
@@ -219,7 +223,8 @@ def memory(args: argparse.Namespace) -> int:
               {"seed": s, "memory_limit": k, "freshness_probability": args.freshness_probability, "laps": args.laps})
              for k in configs for s in range(args.episodes)]
     rows = run_tasks(tasks, os.path.join(args.out, "memory.jsonl"),
-                     ("seed", "memory_limit", "freshness_probability", "laps"), args.workers, "memory tours")
+                     ("seed", "memory_limit", "freshness_probability", "laps"), args.workers, "memory tours",
+                     backend=args.backend, address=args.address)
     summary = trials.summarize(rows)
     trials.plot_time(summary, os.path.join(args.out, "fig2_time_vs_memory.png"))
     # Fig. 3: the maps at three limits, drawn by the environment's renderer.
@@ -237,7 +242,7 @@ def memory(args: argparse.Namespace) -> int:
          for k in (80, None) for s in range(args.episodes)],
         os.path.join(args.out, "fig4_relocation.jsonl"),
         ("seed", "feature_distinctiveness", "memory_limit", "kidnaps_per_episode", "route", "tour_fraction"), args.workers,
-        "fig. 4 episodes")
+        "fig. 4 episodes", backend=args.backend, address=args.address)
     fig4 = relocation_trials.summarize(reloc)
     write_json(os.path.join(args.out, "memory_summary.json"), {"fig2_fig3": summary, "fig4": fig4})
     print("| memory limit | SLAM ms/step | final map error (m) | features | forgotten |")
@@ -291,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/noise_sweep")
+    _backend_flags(p)
     p.set_defaults(func=noise_sweep)
     p = sub.add_parser("eval", help="evaluate policies x layouts x seeds x configs; resumable")
     p.add_argument("--policy", default="frontier", help="comma list of random, wall, frontier, plan, ppo:PATH")
@@ -311,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy-type", choices=["mlp", "multi"], default="mlp")
     p.add_argument("--max-steps", type=_positive_int, default=500, help="episode length while training")
     p.add_argument("--config", default="", help="env keywords key=value[,key=value]")
+    p.add_argument("--keys", default=",".join(("pose_estimate", "pose_uncertainty", "odometry", "ranges")),
+                   help="observation keys the agent gets (comma list; add image for a CNN with --policy-type multi)")
     p.add_argument("--out", default="out/train")
     p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")
@@ -320,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--memory-limit", type=_positive_int, default=None)
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/relocation")
+    _backend_flags(p)
     p.set_defaults(func=relocation)
     p = sub.add_parser("memory", help="time and map error vs memory limit, maps, relocation with a limit (Figs. 2-4)")
     p.add_argument("--episodes", type=_positive_int, default=3)
@@ -329,8 +338,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kidnaps", type=_positive_int, default=5)
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/memory")
+    _backend_flags(p)
     p.set_defaults(func=memory)
     return parser
+
+
+def _backend_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local process pool (default) or Ray tasks")
+    p.add_argument("--address", default=None, help="Ray cluster address (ray backend; none starts a local one)")
 
 
 def _positive_int(text: str) -> int:

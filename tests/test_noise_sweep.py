@@ -69,3 +69,14 @@ def test_batch_converges_from_a_poor_odometry_start_at_high_noise():
     assert result.converged and result.cost <= 1.05 * reference.cost
     stalled = optimize(graph, method="batch", line_search=0)
     assert stalled.cost > 10 * reference.cost
+
+
+def test_sweep_runs_through_the_ray_backend_with_the_same_results(tmp_path):
+    pytest.importorskip("ray")
+    args = ["noise-sweep", "--paths", "1", "--levels", "30", "--workers", "1"]
+    assert main(args + ["--out", str(tmp_path / "local")]) == 0
+    assert main(args + ["--backend", "ray", "--out", str(tmp_path / "ray")]) == 0
+    strip = lambda p: sorted(  # noqa: E731
+        (json.dumps({k: v for k, v in json.loads(line).items() if k != "seconds"}, sort_keys=True)
+         for line in open(p)))
+    assert strip(tmp_path / "local" / "noise_sweep.jsonl") == strip(tmp_path / "ray" / "noise_sweep.jsonl")
