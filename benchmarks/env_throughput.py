@@ -49,10 +49,12 @@ def main() -> None:
     args = parser.parse_args()
     extra = dict(item.split("=", 1) for item in args.config)
     extra = {k: parse_value(v) for k, v in extra.items()}
-    from slam_gym.envs.estimators import AVAILABLE_MODES
-
-    configs = {"default": {}} if "ekf" in AVAILABLE_MODES else {}
-    configs.update({"slam=odometry": {"slam": "odometry"}, "slam=None": {"slam": None}})
+    configs = {
+        "default (slam=ekf)": {},
+        "slam=appearance": {"slam": "appearance"},
+        "slam=odometry": {"slam": "odometry"},
+        "slam=None": {"slam": None},
+    }
     if extra:
         configs = {" ".join(f"{k}={v}" for k, v in extra.items()): extra}
     car = steps_per_second(gym.make("CarRacing-v3"), args.seconds)

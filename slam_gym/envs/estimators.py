@@ -16,8 +16,6 @@ import numpy as np
 
 from slam_gym.odometry import DeadReckoning
 
-AVAILABLE_MODES = (None, "odometry", "ekf", "appearance")
-
 
 @dataclass
 class EstimatorOutput:
@@ -190,6 +188,7 @@ class AppearanceEstimator:
 
 
 def make_estimator(configs, rng: np.random.Generator):
+    """The adapter for ``configs.slam.slam`` (validated by ``SlamConfig``)."""
     mode = configs.slam.slam
     if mode is None:
         return OracleEstimator()
@@ -197,8 +196,4 @@ def make_estimator(configs, rng: np.random.Generator):
         return OdometryEstimator()
     if mode == "ekf":
         return FeatureEstimator(configs, rng)
-    if mode == "appearance":
-        return AppearanceEstimator(configs)
-    raise NotImplementedError(
-        f"slam={mode!r} is not available in this version yet; use slam='odometry' or slam=None"
-    )
+    return AppearanceEstimator(configs)
