@@ -44,10 +44,11 @@ def make_policy(name: str, seed: int):
 
 def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int) -> list[dict]:
     agent = make_policy(policy, seed)
-    env_kwargs = dict(config)
-    env_kwargs.update(getattr(agent, "env_kwargs", {}))
-    env_kwargs.setdefault("observation_keys", POLICY_KEYS)
-    env = gym.make("ScoutSLAM-v0", layout=layout, max_episode_steps=max_steps, **env_kwargs)
+    # The policy's own spaces (a PPO model's saved settings) override the run's config; the
+    # layout and episode length of this task override both.
+    env_kwargs = {"observation_keys": POLICY_KEYS, **config, **getattr(agent, "env_kwargs", {})}
+    env_kwargs.update(layout=layout, max_episode_steps=max_steps)
+    env = gym.make("ScoutSLAM-v0", **env_kwargs)
     obs, info = env.reset(seed=seed)
     agent.reset(seed)
     totals = {"collisions": 0, "relocations": 0, "false_associations": 0, "kidnaps": 0}

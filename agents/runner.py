@@ -57,22 +57,39 @@ def run_tasks(
             rows.append(row)
         progress.update()
 
+    errors: list[tuple[dict, BaseException]] = []
     if backend == "ray" and todo:
-        _run_on_ray(todo, record, address, workers)
+        _run_on_ray(todo, record, address, workers, errors)
     elif workers <= 1:
         for key, fn, kw in todo:
-            record(key, fn(**kw))
+            try:
+                result = fn(**kw)
+            except Exception as exc:  # keep going: finished tasks must not be lost
+                errors.append((key, exc))
+                continue
+            record(key, result)
     else:
         # Spawned, not forked: a parent that has loaded torch (a PPO policy) or OpenCV threads
         # deadlocks forked workers.
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = {pool.submit(fn, **kw): key for key, fn, kw in todo}
             for future in as_completed(futures):
-                record(futures[future], future.result())
+                try:
+                    result = future.result()
+                except Exception as exc:
+                    errors.append((futures[future], exc))
+                    continue
+                record(futures[future], result)
+    if errors:
+        key, exc = errors[0]
+        raise RuntimeError(
+            f"{len(errors)} of {len(todo)} {label} failed (results of the others are saved in {stream}); "
+            f"first: {key}: {exc!r}"
+        ) from exc
     return [r for r in rows if task_key(r, key_fields) in wanted]
 
 
-def _run_on_ray(todo, record, address: str | None, workers: int) -> None:
+def _run_on_ray(todo, record, address: str | None, workers: int, errors: list) -> None:
     try:
         import ray
     except ImportError as exc:
@@ -87,7 +104,13 @@ def _run_on_ray(todo, record, address: str | None, workers: int) -> None:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                record(pending.pop(ref), ray.get(ref))
+                key = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:
+                    errors.append((key, exc))
+                    continue
+                record(key, result)
     finally:
         if started_here:
             ray.shutdown()

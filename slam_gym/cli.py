@@ -236,7 +236,7 @@ def memory(args: argparse.Namespace) -> int:
     # Fig. 4: relocation with a limit of 80 vs none.
     reloc = run_tasks(
         [({"seed": s, "feature_distinctiveness": "distinct", "memory_limit": k, "kidnaps_per_episode": args.kidnaps,
-           "route": "tour", "tour_fraction": args.laps},
+           "route": "tour", "tour_fraction": min(args.laps, 1.0)},
           relocation_trials.run_episode,
           {"seed": s, "memory_limit": k, "n_kidnaps": args.kidnaps, "route": "tour", "tour_fraction": min(args.laps, 1.0)})
          for k in (80, None) for s in range(args.episodes)],

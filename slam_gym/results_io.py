@@ -63,8 +63,14 @@ def write_png(path: str, rgb: np.ndarray) -> None:
 def append_jsonl(path: str, row: dict) -> None:
     line = json.dumps(row, default=_plain) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "a", encoding="utf-8") as fh:
-        fh.write(line)
+    with open(path, "a+b") as fh:
+        # A write interrupted just before its newline leaves a complete last row: end it first,
+        # so the new row does not glue onto it.
+        if fh.tell() > 0:
+            fh.seek(-1, os.SEEK_END)
+            if fh.read(1) != b"\n":
+                fh.write(b"\n")
+        fh.write(line.encode("utf-8"))
         fh.flush()
         os.fsync(fh.fileno())
 

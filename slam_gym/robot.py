@@ -101,11 +101,16 @@ class Robot:
         return np.array([x, y, (self.body.angle + math.pi) % (2 * math.pi) - math.pi])
 
     def set_pose(self, x: float, y: float, theta: float) -> None:
+        # A zero-length position update clears Chipmunk's penetration-bias velocity, which would
+        # otherwise push the body on its next step after a wall contact at the old pose.
+        pymunk.Body.update_position(self.body, 0.0)
         self.body.position = (x, y)
         self.body.angle = theta
         self.body.velocity = (0.0, 0.0)
         self.body.angular_velocity = 0.0
         self.space.reindex_shapes_for_body(self.body)
+        # Contacts Chipmunk kept from before the move belong to the old pose.
+        self._stale_contacts = True
 
     def step(self, action: np.ndarray, rng: np.random.Generator) -> StepMotion:
         """Drive one control step with normalised wheel speeds ``action`` in [-1, 1]^2."""
@@ -117,7 +122,9 @@ class Robot:
         half = 0.5 * omega * h
         chord_speed = v * (math.sin(half) / half if abs(half) > 1e-9 else 1.0)
         collided = False
-        contacts = _contacts(self.body)  # from the last substep, which may be last env step's
+        # Contacts of the last substep (last env step's), unless the robot was placed since.
+        contacts = [] if self._stale_contacts else _contacts(self.body)
+        self._stale_contacts = False
         for _ in range(cfg.substeps):
             heading = self.body.angle + half  # chord direction of this substep's arc
             vel = np.array([chord_speed * math.cos(heading), chord_speed * math.sin(heading)])

@@ -135,8 +135,12 @@ def test_odometry_mode_drifts_and_oracle_mode_is_exact(make_env):
 def test_flat_observation_matches_dict_values():
     dict_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"))
     flat_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"), flatten_observation=True)
-    d, _ = dict_env.reset(seed=4)
-    f, _ = flat_env.reset(seed=4)
+    dict_env.reset(seed=4)
+    flat_env.reset(seed=4)
+    for _ in range(5):  # after reset both keys are all zeros; compare real values
+        d, *_ = dict_env.step(np.array([0.9, 0.5]))
+        f, *_ = flat_env.step(np.array([0.9, 0.5]))
+    assert np.any(d["odometry"] != 0) and d["features_mask"].sum() > 0
     assert set(d) == {"odometry", "features_mask"}
     np.testing.assert_array_equal(f, np.concatenate([d["odometry"], d["features_mask"].astype(np.float32)]))
     assert flat_env.observation_space.contains(f)
@@ -167,3 +171,19 @@ def test_human_render_opens_a_window_with_dummy_video_driver(monkeypatch):
     env.step(np.zeros(2))
     assert env._window is not None
     env.close()
+
+
+def test_reset_forgets_the_previous_episode_contacts(make_env):
+    """Same seed, same actions: identical, whatever the env did before (here: hit a wall)."""
+    fresh = make_env()
+    fresh.reset(seed=0)
+    a = drive(fresh, 40, seed=3)
+    used = make_env()
+    used.reset(seed=0, options={"pose": (6.0, 4.3, -np.pi / 2)})
+    for _ in range(15):
+        *_, info = used.step(np.ones(2, np.float32))
+    assert info["collision"]
+    used.reset(seed=0)
+    b = drive(used, 40, seed=3)
+    for (o1, r1, i1), (o2, r2, i2) in zip(a, b):
+        assert _same(o1, o2) and r1 == r2 and _same(i1, i2)

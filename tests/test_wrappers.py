@@ -51,3 +51,10 @@ def test_bad_arguments_are_value_errors(kw):
 def test_records_constructor_args_for_spec_round_trip():
     env = _env(at_steps=(2,), rate=0.1)
     assert env.spec.additional_wrappers[-1].kwargs == {"at_steps": (2,), "rate": 0.1, "min_distance": 1.0}
+
+
+def test_unreachable_min_distance_is_a_clear_error_not_a_silent_short_kidnap():
+    env = _env(at_steps=(0,), min_distance=500.0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="min_distance"):
+        env.step(np.zeros(2, np.float32))

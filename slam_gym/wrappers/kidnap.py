@@ -60,6 +60,11 @@ class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 pose = base.sample_free_pose(rng)
                 if math.hypot(pose[0] - here[0], pose[1] - here[1]) >= self.min_distance:
                     break
+            else:
+                raise ValueError(
+                    f"KidnapWrapper: no free pose at least min_distance={self.min_distance} m from "
+                    f"{tuple(round(v, 2) for v in here[:2])} in 1000 draws; lower min_distance"
+                )
             base.teleport(*pose)
         self._step += 1
         return self.env.step(action)
