@@ -192,13 +192,8 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
-def plot(summary: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+def draw(summary: dict, ax) -> None:
+    """Mean +- SD landmark error vs noise per estimator (``summarize`` output) on an axis."""
     styles = {"batch": ("batch ML", "C0"), "spring": ("spring ML", "C1"), "iekf": ("IEKF", "C2"),
               "odometry": ("odometry only", "0.6")}
     for est, (label, colour) in styles.items():
@@ -215,6 +210,16 @@ def plot(summary: dict, path: str) -> None:
     ax.set_title("Estimators vs odometric noise (cf. second paper, Fig. 6)")
     ax.set_ylim(bottom=0)
     ax.legend()
+
+
+def plot(summary: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    draw(summary, ax)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -119,3 +119,31 @@ def summarize(rows: list[dict]) -> dict:
                 "mean_steps_to_relocate": float(np.mean([r["steps_to_relocate"] for r in fired])) if fired else None,
             }
     return out
+
+
+def draw_errors(rows: list[dict], ax) -> None:
+    """Scatter of the relocation errors (x, y) by feature distinctiveness on a matplotlib axis."""
+    for mode, colour in (("distinct", "C0"), ("normal", "C1")):
+        pts = [(r["error_x"], r["error_y"]) for r in rows if r["feature_distinctiveness"] == mode and r["error_x"] is not None]
+        if pts:
+            x, y = zip(*pts)
+            ax.scatter(x, y, s=12, color=colour, label=f"{mode} ({len(pts)})", alpha=0.7)
+    ax.axhline(0, color="0.8", lw=0.8)
+    ax.axvline(0, color="0.8", lw=0.8)
+    ax.set_xlabel("relocation error x (m)")
+    ax.set_ylabel("relocation error y (m)")
+    ax.set_title("Relocation after kidnapping (cf. Table 1)")
+    ax.legend()
+
+
+def plot_errors(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.8, 4.4))
+    draw_errors(rows, ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -160,19 +160,10 @@ for i, line in enumerate(lines):
         print("|" + "|".join("-" * (w + 2) for w in widths) + "|")
 """),
     code("""
+from agents.relocation_trials import draw_errors
+
 fig, ax = plt.subplots(figsize=(5, 4.6))
-for mode, colour in (("distinct", "C0"), ("normal", "C1")):
-    pts = [(r["error_x"], r["error_y"]) for r in rows
-           if r["feature_distinctiveness"] == mode and r["error_x"] is not None]
-    if pts:
-        x, y = zip(*pts)
-        ax.scatter(x, y, s=30, color=colour, label=f"{mode} ({len(pts)})", alpha=0.8)
-ax.axhline(0, color="0.8", lw=0.8)
-ax.axvline(0, color="0.8", lw=0.8)
-ax.set_xlabel("relocation error x (m)")
-ax.set_ylabel("relocation error y (m)")
-ax.set_title("Relocation after kidnapping (cf. Table 1)")
-ax.legend()
+draw_errors(rows, ax)
 plt.show()
 """),
 ]
@@ -271,22 +262,10 @@ for level in LEVELS:
     print(f"| {level} | " + " | ".join(cells) + " |")
 """),
     code("""
-styles = {"batch": ("batch ML", "C0"), "spring": ("spring ML", "C1"), "iekf": ("IEKF", "C2"),
-          "odometry": ("odometry only", "0.6")}
+from agents.noise_sweep import draw
+
 fig, ax = plt.subplots(figsize=(6.4, 4.2))
-for est, (label, colour) in styles.items():
-    if est not in summary:
-        continue
-    levels = sorted(summary[est], key=float)
-    x = np.array([float(v) for v in levels])
-    mean = np.array([summary[est][v]["mean"] for v in levels])
-    sd = np.array([summary[est][v]["sd"] for v in levels])
-    ax.errorbar(x, mean, yerr=sd, fmt="o-", color=colour, label=label, capsize=3)
-ax.set_xlabel("encoder noise SD (deg/s)")
-ax.set_ylabel("landmark placement error (m, RMS)")
-ax.set_title("Estimators vs odometric noise (cf. Fig. 6)")
-ax.set_ylim(bottom=0)
-ax.legend()
+draw(summary, ax)
 plt.show()
 """),
     md("`agents.noise_sweep.plot` draws the same figure into a PNG (what `slam-gym noise-sweep` writes):"),

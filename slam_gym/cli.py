@@ -181,33 +181,10 @@ def relocation(args: argparse.Namespace) -> int:
         lines.append(f"| {key} | {fmt(row['error_x_mean'], row['error_x_sd'])} | {fmt(row['error_y_mean'], row['error_y_sd'])}"
                      f" | {row['success_rate']:.0%} | {row['kidnaps']} | {px:+.2f} +- {psx:.2f} | {py:+.2f} +- {psy:.2f} |")
     write_atomic(os.path.join(args.out, "table1.md"), "\n".join(lines) + "\n")
-    _plot_relocation(rows, os.path.join(args.out, "table1_errors.png"))
+    trials.plot_errors(rows, os.path.join(args.out, "table1_errors.png"))
     print("\n".join(lines))
     print(f"wrote {args.out}/relocation.csv, table1.json, table1.md, table1_errors.png")
     return 0
-
-
-def _plot_relocation(rows: list[dict], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(4.8, 4.4))
-    for mode, colour in (("distinct", "C0"), ("normal", "C1")):
-        pts = [(r["error_x"], r["error_y"]) for r in rows if r["feature_distinctiveness"] == mode and r["error_x"] is not None]
-        if pts:
-            x, y = zip(*pts)
-            ax.scatter(x, y, s=12, color=colour, label=f"{mode} ({len(pts)})", alpha=0.7)
-    ax.axhline(0, color="0.8", lw=0.8)
-    ax.axvline(0, color="0.8", lw=0.8)
-    ax.set_xlabel("relocation error x (m)")
-    ax.set_ylabel("relocation error y (m)")
-    ax.set_title("Relocation after kidnapping (cf. Table 1)")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def memory(args: argparse.Namespace) -> int:
