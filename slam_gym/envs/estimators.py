@@ -160,6 +160,7 @@ class AppearanceEstimator:
     def reset(self, pose, image, true_pose) -> EstimatorOutput:
         report = self._slam.reset(pose, image)
         self._node_truth = [np.asarray(true_pose, float)[:2].copy()]
+        self._view_version = None
         return EstimatorOutput(report.pose, report.covariance)
 
     def step(self, motion, rows, true_ids, image, true_pose) -> EstimatorOutput:
@@ -173,17 +174,24 @@ class AppearanceEstimator:
         return EstimatorOutput(report.pose, report.covariance, n_false_associations=false)
 
     def map(self) -> MapView:
+        # Called every step (info["map_error"]); the node poses change only when a node or a
+        # revisit (and with it a re-solve) is added, so the view is cached on those counts.
+        version = (self._slam.n_nodes, len(self._slam.revisits))
+        if getattr(self, "_view_version", None) != version:
+            self._view_version, self._view = version, self._build_view()
+        return self._view
+
+    def _build_view(self) -> MapView:
         nodes = self._slam.landmark_nodes
         if len(nodes) == 0:
             return MapView.empty()
         poses = np.array(self._slam.node_poses)
-        positions = poses[nodes, :2]
-        links = np.array([[poses[a, :2], poses[b, :2]] for a, b in self._slam.revisits])
+        revisits = np.array(self._slam.revisits, dtype=np.intp)
         return MapView(
-            positions,
+            poses[nodes, :2],
             np.repeat(np.eye(2)[None] * self._place_var, len(nodes), axis=0),
             np.array(self._node_truth)[nodes],
-            links,
+            np.stack([poses[revisits[:, 0], :2], poses[revisits[:, 1], :2]], axis=1),
         )
 
 
