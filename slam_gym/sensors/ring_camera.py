@@ -10,8 +10,9 @@ geometry. Walls carry deterministic per-wall textures (a grid of coloured panels
 wall_height/8 tall, seeded by the wall's coordinates) whose panel junctions give OpenCV's
 ``goodFeaturesToTrack`` corners; floor and ceiling are tiled; brightness falls with distance.
 
-Everything is one vectorised pass: ``cast_rays`` for the W columns, then array gathers for the
-H x W pixels.
+Everything is one vectorised pass: ``cast_rays`` for the W columns, then one palette gather for
+the H x W pixels (each palette entry is a texel or tile colour at one of 64 brightness steps; a
+wall column has a single depth and a floor or ceiling row a single plane distance).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ PANEL_WIDTH = 0.25
 PANEL_ROWS = 8
 FLOOR_TILE = 0.5
 CEILING_TILE = 0.6
+SHADE_LEVELS = 64
 _TILE_OFFSET = 2000.0  # m; larger than any plane distance (capped at 1e3 m) plus the building
 
 
@@ -78,12 +80,10 @@ class RingCamera:
         panels = np.ceil(lengths / PANEL_WIDTH).astype(np.intp) + 1
         self.atlas_offset = np.concatenate([[0], np.cumsum(panels)[:-1]])
         atlas = np.concatenate([_wall_texture(wall, n) for wall, n in zip(walls, panels)])
-        self.atlas_flat = atlas.reshape(-1, 3).astype(np.float32)  # row = panel * PANEL_ROWS + band
         self.band_height = config.wall_height / PANEL_ROWS
         # Where each row meets the floor (looking down) or the ceiling (looking up).
         floor = self.tan_e < 0
-        self.row_plane = np.where(floor, 0, 1)
-        self.plane_distance = np.minimum(
+        plane_distance = np.minimum(
             np.where(
                 floor,
                 config.camera_height / np.maximum(-self.tan_e, 1e-9),
@@ -91,16 +91,23 @@ class RingCamera:
             ),
             1e3,
         )
-        self.plane_depth = self.plane_distance.astype(np.float32)
         inv_tile = np.where(floor, 1.0 / FLOOR_TILE, 1.0 / CEILING_TILE)
         self.inv_tile = inv_tile[:, None].astype(np.float32)
-        self.row_reach = (self.plane_distance * inv_tile)[:, None].astype(np.float32)  # in tiles
-        self.plane_colours = np.array(  # [floor, ceiling] x [dark, light tile]
-            [[(0.35, 0.32, 0.28), (0.55, 0.50, 0.42)], [(0.75, 0.76, 0.78), (0.92, 0.92, 0.88)]],
-            dtype=np.float32,
+        self.row_reach = (plane_distance * inv_tile)[:, None].astype(np.float32)  # in tiles
+        plane_colours = np.array(  # [floor, ceiling] x [dark, light tile]
+            [[(0.35, 0.32, 0.28), (0.55, 0.50, 0.42)], [(0.75, 0.76, 0.78), (0.92, 0.92, 0.88)]]
         )
-        self.row_dark = self.plane_colours[self.row_plane, 0][:, None, :]  # (H, 1, 3)
-        self.row_contrast = (self.plane_colours[self.row_plane, 1] - self.plane_colours[self.row_plane, 0])[:, None, :]
+        # Every pixel is one lookup in a palette of (colour x brightness) uint8 entries: wall
+        # texels (panel * PANEL_ROWS + band) first, then the four floor/ceiling tile colours,
+        # each in SHADE_LEVELS brightness steps of 1 / (1 + depth / 6).
+        colours = np.concatenate([atlas.reshape(-1, 3), plane_colours.reshape(-1, 3)])
+        levels = np.arange(SHADE_LEVELS) / (SHADE_LEVELS - 1)
+        self.palette = np.clip(colours[:, None, :] * levels[None, :, None] * 255.0, 0, 255).astype(np.uint8).reshape(-1, 3)
+        self.tile_base = len(atlas.reshape(-1, 3))  # palette colour of the first plane tile
+        # Per row: the plane's dark-tile colour index and the shade level at its distance.
+        row_colour = self.tile_base + np.where(floor, 0, 2)
+        self.row_level = _shade_level(plane_distance)
+        self.row_entry = (row_colour * SHADE_LEVELS + self.row_level)[:, None].astype(np.int32)
 
     def ray_angles(self, theta: float) -> np.ndarray:
         q = self.config.heading_quantum
@@ -126,27 +133,29 @@ class RingCamera:
         on_wall = hit[None, :] & (z >= 0.0) & (z <= cfg.wall_height)
         u = (s * self.wall_length[idx] / PANEL_WIDTH).astype(np.intp)
         column = np.where(hit, self.atlas_offset[idx] + u, 0)  # (W,) panel column in the atlas
-        band = np.clip((z * (1.0 / self.band_height)).astype(np.intp), 0, PANEL_ROWS - 1)
-        wall_rgb = np.take(self.atlas_flat, column[None, :] * PANEL_ROWS + band, axis=0)  # (H, W, 3)
-        bg_rgb, bg_depth = self._floor_and_ceiling(pose, directions)
-        image = np.where(on_wall[..., None], wall_rgb, bg_rgb)
-        depth = np.where(on_wall, dist[None, :].astype(np.float32), bg_depth)
-        shade = 255.0 / (1.0 + depth * (1.0 / 6.0))
-        return (image * shade[..., None]).astype(np.uint8)
+        band = np.clip((z * (1.0 / self.band_height)).astype(np.int32), 0, PANEL_ROWS - 1)
+        # A wall column has one depth, a floor or ceiling row one plane distance: shade per line.
+        wall_entry = (column * PANEL_ROWS * SHADE_LEVELS + _shade_level(dist))[None, :] + band * SHADE_LEVELS
+        entry = np.where(on_wall, wall_entry, self._tile_entries(pose, directions))
+        return self.palette[entry]
 
-    def _floor_and_ceiling(self, pose: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Tiled floor and ceiling as if no wall stood in front: colours (H, W, 3), depth (H, W).
+    def _tile_entries(self, pose: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Palette entries of the tiled floor and ceiling as if no wall stood in front (H, W).
 
-        Each row meets its plane at one distance (``plane_distance``), so the tile parity is an
-        outer product of row distances and column directions.
+        Each row meets its plane at one distance, so the tile parity is an outer product of row
+        distances and column directions; the light tile is the dark one's next colour.
         """
         # Tile indices are offset to stay positive, so truncation is the floor.
         d = directions.astype(np.float32)
         tx = np.float32(pose[0] + _TILE_OFFSET) * self.inv_tile + self.row_reach * d[None, :, 0]
         ty = np.float32(pose[1] + _TILE_OFFSET) * self.inv_tile + self.row_reach * d[None, :, 1]
-        parity = ((tx.astype(np.int32) + ty.astype(np.int32)) & 1).astype(np.float32)
-        rgb = self.row_dark + parity[..., None] * self.row_contrast
-        return rgb, np.broadcast_to(self.plane_depth[:, None], parity.shape)
+        parity = (tx.astype(np.int32) + ty.astype(np.int32)) & 1
+        return self.row_entry + parity * SHADE_LEVELS
+
+
+def _shade_level(depth: np.ndarray) -> np.ndarray:
+    """Brightness step of 1 / (1 + depth / 6) on SHADE_LEVELS levels."""
+    return np.rint((SHADE_LEVELS - 1) / (1.0 + np.asarray(depth) * (1.0 / 6.0))).astype(np.int32)
 
 
 def _wall_texture(wall: np.ndarray, panels: int) -> np.ndarray:
