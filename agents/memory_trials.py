@@ -16,6 +16,7 @@ import numpy as np
 import slam_gym  # noqa: F401
 from agents.policies import PlanFollower
 from agents.routes import OFFICE_TOUR
+from slam_gym.results_io import save_figure
 
 MEMORY_LIMITS = (20, 40, 60, 80, 100, 120, 140)
 MAP_LIMITS = (80, 100, 140)
@@ -75,14 +76,12 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def plot_time(summary: dict, path: str) -> None:
-    import matplotlib
+    save_figure(path, lambda ax: _draw_time(summary, ax), figsize=(9, 3.6), ncols=2)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def _draw_time(summary: dict, ax) -> None:
     limits = [k for k in summary if k != "none"]
     x = [int(k) for k in limits]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.6))
     ms = [summary[k]["slam_ms_mean"]["mean"] for k in limits]
     sd = [summary[k]["slam_ms_mean"]["sd"] for k in limits]
     ax[0].errorbar(x, ms, yerr=sd, fmt="o-", label="memory limit")
@@ -100,6 +99,3 @@ def plot_time(summary: dict, path: str) -> None:
     ax[1].set_xlabel("# of features (memory limit)")
     ax[1].set_ylabel("final map error (m, RMS)")
     ax[1].set_ylim(bottom=0)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

@@ -27,6 +27,7 @@ from agents.policies import PlanFollower
 from slam_gym.odometry import compose, compose_jacobians, increment_covariance, tangent_covariance, wheel_increment
 from slam_gym.place_recognition import PlaceRecognizer
 from slam_gym.posegraph import PoseGraph, chained_poses, optimize
+from slam_gym.results_io import save_figure
 
 NOISE_LEVELS = tuple(range(10, 130, 10))
 ESTIMATORS = ("batch", "iekf", "spring")
@@ -213,13 +214,4 @@ def draw(summary: dict, ax) -> None:
 
 
 def plot(summary: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    draw(summary, ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(path, lambda ax: draw(summary, ax))

@@ -21,6 +21,7 @@ import numpy as np
 import slam_gym  # noqa: F401
 from agents.policies import PlanFollower
 from agents.routes import CORRIDOR_LOOP, OFFICE_TOUR, corridor_loop_point
+from slam_gym.results_io import save_figure
 
 
 def run_episode(
@@ -137,13 +138,4 @@ def draw_errors(rows: list[dict], ax) -> None:
 
 
 def plot_errors(rows: list[dict], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(4.8, 4.4))
-    draw_errors(rows, ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(path, lambda ax: draw_errors(rows, ax), figsize=(4.8, 4.4))

@@ -60,6 +60,25 @@ def write_png(path: str, rgb: np.ndarray) -> None:
     write_atomic(path, buf.tobytes())
 
 
+def save_figure(path: str, draw, figsize=(6.4, 4.2), ncols: int = 1) -> None:
+    """Draw with ``draw(ax)`` (a list of axes when ``ncols > 1``) on an off-screen matplotlib figure
+    and write it as PNG atomically, so a figure is never left half-written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, ncols, figsize=figsize)
+    try:
+        draw(ax)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=120)
+    finally:
+        plt.close(fig)
+    write_atomic(path, buf.getvalue())
+
+
 def append_jsonl(path: str, row: dict) -> None:
     line = json.dumps(row, default=_plain) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
