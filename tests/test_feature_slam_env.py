@@ -82,3 +82,32 @@ def test_memory_limit_is_never_exceeded_and_features_are_forgotten():
     infos = run(1500, memory_limit=30, freshness_probability=1.0)
     assert max(i["n_features"] for i in infos) <= 30
     assert sum(i["n_forgotten"] for i in infos) > 0
+
+
+def test_office_tour_with_a_memory_limit_keeps_mapping_and_never_relocates():
+    """The whole office tour (twelve rooms, ~165 features) with a limit of 80 and freshness
+    probability 0.5: permanent features keep to half the memory, so the rooms visited last are still
+    mapped, and the filter never believes itself kidnapped (it did when the memory froze full of
+    permanent features: a later room had nothing to match)."""
+    from agents.routes import OFFICE_TOUR
+
+    env = gym.make("ScoutSLAM-v0", max_episode_steps=10_000, observation_keys=("pose_estimate",),
+                   memory_limit=80, freshness_probability=0.5)
+    policy = PlanFollower(OFFICE_TOUR, pose_source="truth", loop=False)
+    obs, info = env.reset(seed=0)
+    slam = env.unwrapped._estimator._slam
+    lost = relocated = 0
+    first_late_handle = None
+    while not policy.done:
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+        lost += slam.lost
+        relocated += info["relocalized"]
+        assert info["n_features"] <= 80
+        if slam.t == 2500:
+            first_late_handle = slam.next_handle
+    assert lost == 0 and relocated == 0
+    assert (~slam.memory.has_freshness).sum() <= 40
+    # the end of the tour is mapped: features first seen in its last ~900 steps are in the map
+    assert (slam.handles >= first_late_handle).sum() >= 20
+    assert info["pose_error"] < 0.2
+    env.close()

@@ -43,6 +43,28 @@ def test_features_without_freshness_function_are_permanent():
     assert len(forget) == 0 and admit == 0  # full of permanent features: nothing new fits
 
 
+@pytest.mark.parametrize("limit,p", [(10, 0.5), (80, 0.5), (7, 0.2), (5, 1.0)])
+def test_permanent_features_keep_to_their_share_of_the_limit(limit, p):
+    """At most floor((1 - p) * limit) slots are permanent; the rest always turn over, so a long
+    tour never freezes the memory."""
+    mem = FeatureMemory(limit=limit, freshness_probability=p, tau=5.0, threshold=0.2)
+    rng = np.random.default_rng(4)
+    share = int(np.floor((1 - p) * limit + 1e-9))
+    for step in range(0, 2000, 10):
+        forget, admit = mem.admit(3, step)
+        mem.remove(forget)
+        mem.add(admit, step, rng)
+        assert len(mem) <= limit and (~mem.has_freshness).sum() <= share
+    assert (~mem.has_freshness).sum() == share  # the share fills up, then holds
+    assert mem.last_seen.max() == 1990  # still admitting new features at the end
+
+
+def test_permanent_share_does_not_apply_without_a_limit():
+    mem = FeatureMemory(limit=None, freshness_probability=0.5)
+    mem.add(1000, 0, np.random.default_rng(2))
+    assert 0.45 < mem.has_freshness.mean() < 0.55
+
+
 def test_freshness_probability_is_the_fraction_with_functions():
     mem = FeatureMemory(limit=None, freshness_probability=0.3)
     mem.add(4000, 0, np.random.default_rng(1))

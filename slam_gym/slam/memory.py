@@ -15,12 +15,21 @@ Our reading of the paper:
 - Below ``threshold`` a feature is *eligible* for forgetting. Forgetting happens only when the memory
   limit is reached: when admitting k new features would exceed it, the stalest eligible features
   (lowest freshness) are forgotten, as many as needed and no more.
+- Permanent features may fill at most ``(1 - p) * limit`` slots (rounded down). A feature drawn
+  permanent when that share is full gets a freshness function instead. The paper wants "the areas
+  the robot has most recently explored" to be "the freshest and most densely mapped", while older regions are
+  "still kept in memory, much more sparsely". Without this share, a tour that sees more than
+  limit / (1 - p) features fills the memory with permanent ones: nothing new can be mapped and the robot
+  is blind wherever it goes next. (Measured on the office tour with p = 0.5 and a limit of 80: 69 of the 80
+  slots were permanent and kidnaps into the corridor went undetected.)
 - The limit is never exceeded: if not enough features are eligible, fewer new features are admitted
-  (the caller decides which, e.g. the nearest observations). With p = 0 and a full memory nothing new
-  is ever added; that is the documented consequence of permanent features.
+  (the caller decides which, e.g. the nearest observations). With p = 0 the share is the whole limit, and
+  a full memory admits nothing new: that is the documented consequence of permanent features.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -44,7 +53,12 @@ class FeatureMemory:
 
     def add(self, k: int, step: int, rng: np.random.Generator) -> None:
         """Register k new features (observed once, at ``step``); draws their freshness functions."""
-        self.has_freshness = np.concatenate([self.has_freshness, rng.random(k) < self.p])
+        fresh = rng.random(k) < self.p
+        if self.limit is not None:
+            room = int(math.floor((1.0 - self.p) * self.limit + 1e-9)) - int((~self.has_freshness).sum())
+            drawn_permanent = np.flatnonzero(~fresh)
+            fresh[drawn_permanent[max(room, 0):]] = True  # past the permanent share
+        self.has_freshness = np.concatenate([self.has_freshness, fresh])
         self.last_seen = np.concatenate([self.last_seen, np.full(k, step, dtype=np.int64)])
         self.n_seen = np.concatenate([self.n_seen, np.ones(k, dtype=np.int64)])
         self.n_visits = np.concatenate([self.n_visits, np.ones(k, dtype=np.int64)])
