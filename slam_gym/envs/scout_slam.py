@@ -171,7 +171,7 @@ class ScoutSLAMEnv(gym.Env):
         self._odometry = np.zeros(3)
         rows = np.zeros((0, 4))
         true_ids = np.zeros(0, dtype=np.intp)
-        self._mark_seen(cast)
+        self._mark_seen(self._robot.pose, cast)
         self._map_error = 0.0
         info = self._info(out, rows, true_ids, collided=False, kidnapped=False)
         self._last = (out, rows)
@@ -192,7 +192,7 @@ class ScoutSLAMEnv(gym.Env):
         t1 = time.perf_counter()
         out = self._estimator.step(motion, rows, true_ids, self._image, pose)
         slam_ms = (time.perf_counter() - t1) * 1e3
-        new_cells = self._mark_seen(cast)
+        new_cells = self._mark_seen(pose, cast)
         kidnapped = self._kidnap_pending
         self._kidnap_pending = False
         self._steps += 1
@@ -313,16 +313,19 @@ class ScoutSLAMEnv(gym.Env):
         self._world.space.reindex_shapes_for_body(body)
         return not any(hit.contact_point_set.points for hit in overlaps)
 
-    def _mark_seen(self, cast) -> int:
+    def _mark_seen(self, pose, cast) -> int:
         """Mark reachable cells along the camera rays within sensor range; count the new ones."""
         directions, dist, _, _ = cast
         directions = directions[::_COVERAGE_COLUMN_STRIDE]
         reach = np.minimum(dist[::_COVERAGE_COLUMN_STRIDE], self.configs.sensor.max_range)
         along = self._coverage_steps[None, :] * (self._coverage_steps[None, :] <= reach[:, None])  # (R, S)
-        pose = self._robot.pose
-        points = (pose[:2] + along[..., None] * directions[:, None, :]).reshape(-1, 2)
-        r, c = self._world.occupancy.cell_of(points)
-        flat = r * self._seen.shape[1] + c
+        grid = self._world.occupancy
+        rows, cols = self._seen.shape
+        # OccupancyGrid.cell_of, one coordinate at a time: truncation equals its floor once clipped.
+        c = ((pose[0] + along * directions[:, 0:1]) - grid.origin[0]) / grid.resolution
+        r = ((pose[1] + along * directions[:, 1:2]) - grid.origin[1]) / grid.resolution
+        flat = np.clip(r.astype(np.intp), 0, rows - 1) * cols + np.clip(c.astype(np.intp), 0, cols - 1)
+        flat = flat.ravel()
         seen = self._seen.reshape(-1)
         fresh = flat[self._reachable_flat[flat] & ~seen[flat]]
         if len(fresh) == 0:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymunk
+import pymunk._chipmunk_cffi as _cp
 
 from slam_gym import validation as check
 from slam_gym.world.features import FeatureSet, wrap_half_turn
@@ -97,22 +98,26 @@ class FeatureSensor:
         ids = visible[rng.random(len(visible)) < cfg.detection_probability]
         sig_a, sig_l = cfg.bar_sigmas
         n = len(ids)
+        # One draw of 4n standard normals is the four per-column draws in sequence (same stream).
+        noise = rng.standard_normal((4, n))
         rows = np.empty((n, 4))
-        rows[:, 0] = np.abs(rng_true[ids] + rng.normal(0.0, cfg.sigma_range, n))
-        rows[:, 1] = _wrap(bearing_true[ids] + rng.normal(0.0, math.radians(cfg.sigma_bearing_deg), n))
-        rows[:, 2] = wrap_half_turn(self.features.bar_angle[ids] - pose[2] + rng.normal(0.0, sig_a, n))
-        rows[:, 3] = np.abs(self.features.bar_length[ids] + rng.normal(0.0, sig_l, n))
+        rows[:, 0] = np.abs(rng_true[ids] + cfg.sigma_range * noise[0])
+        rows[:, 1] = _wrap(bearing_true[ids] + math.radians(cfg.sigma_bearing_deg) * noise[1])
+        rows[:, 2] = wrap_half_turn(self.features.bar_angle[ids] - pose[2] + sig_a * noise[2])
+        rows[:, 3] = np.abs(self.features.bar_length[ids] + sig_l * noise[3])
         n_clutter = int(rng.poisson(cfg.clutter_rate)) if cfg.clutter_rate > 0 else 0
-        clutter = np.column_stack(
-            [
-                rng.uniform(0.1, cfg.max_range, n_clutter),
-                rng.uniform(-math.radians(cfg.fov_deg) / 2, math.radians(cfg.fov_deg) / 2, n_clutter),
-                rng.uniform(-np.pi / 2, np.pi / 2, n_clutter),
-                rng.uniform(0.0, 0.6, n_clutter),
-            ]
-        )
-        rows = np.vstack([rows, clutter])
-        true_ids = np.concatenate([ids, -np.ones(n_clutter, dtype=np.intp)])
+        true_ids = ids
+        if n_clutter:
+            clutter = np.column_stack(
+                [
+                    rng.uniform(0.1, cfg.max_range, n_clutter),
+                    rng.uniform(-math.radians(cfg.fov_deg) / 2, math.radians(cfg.fov_deg) / 2, n_clutter),
+                    rng.uniform(-np.pi / 2, np.pi / 2, n_clutter),
+                    rng.uniform(0.0, 0.6, n_clutter),
+                ]
+            )
+            rows = np.vstack([rows, clutter])
+            true_ids = np.concatenate([ids, -np.ones(n_clutter, dtype=np.intp)])
         order = rng.permutation(len(rows))[: cfg.max_detections]
         return rows[order], true_ids[order]
 
@@ -124,13 +129,14 @@ class FeatureSensor:
         shorten = np.maximum(distance[candidates] - 0.02, 0.0) / np.maximum(distance[candidates], 1e-9)
         ends = pose[:2] + (self.features.positions[candidates] - pose[:2]) * shorten[:, None]
         origin = (float(pose[0]), float(pose[1]))
-        blocked = self._query
-        keep = [k for k, end in zip(candidates.tolist(), ends.tolist()) if not blocked(origin, end)]
+        # pymunk's first-hit segment query, called through its cffi binding: this loop runs for every
+        # feature in range each step, and Space.segment_query_first builds a result object per call
+        # (2.5 us with a hit, 0.4 us here; same chipmunk function, same answer).
+        query, space, null = _cp.lib.cpSpaceSegmentQueryFirst, self.space._space, _cp.ffi.NULL
+        wall_filter = _cp.ffi.new("cpShapeFilter *", tuple(self._filter))[0]
+        keep = [k for k, end in zip(candidates.tolist(), ends.tolist())
+                if query(space, origin, end, 0.0, wall_filter, null) == null]
         return np.array(keep, dtype=np.intp)
-
-    def _query(self, start, end) -> bool:
-        """Whether a wall lies on the segment: pymunk's first-hit segment query."""
-        return self.space.segment_query_first(start, end, 0.0, self._filter) is not None
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
