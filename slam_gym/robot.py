@@ -163,7 +163,7 @@ def _contacts(body: pymunk.Body) -> list[tuple[np.ndarray, np.ndarray]]:
 def _slide(
     vel: np.ndarray, omega: float, centre: np.ndarray, contacts: list[tuple[np.ndarray, np.ndarray]]
 ) -> tuple[np.ndarray, float]:
-    """Remove the commanded motion that drives a contact point into its wall.
+    """Remove the commanded motion that drives a contact point into its wall (turns back off).
 
     The velocity is set before ``space.step`` so that free motion is the exact commanded arc
     (Chipmunk integrates positions before it solves contacts); the solver's own correction would
@@ -173,10 +173,16 @@ def _slide(
     for point, normal in contacts:
         if float(vel @ normal) > 0.0:
             vel = vel - float(vel @ normal) * normal
-    for point, normal in contacts:
-        r = point - centre
-        spin = omega * np.array([-r[1], r[0]])
-        if float((vel + spin) @ normal) > 1e-9:
-            omega = 0.0
-            break
+    slid = vel
+    # A turn that would drive a contact point into its wall backs the body off along that wall's
+    # normal instead, as the wall's push would. Refusing the turn pins a robot that meets a wall
+    # nose-first: it can then never turn away. Only if that still penetrates somewhere (a corner) is
+    # the turn dropped.
+    spins = [omega * np.array([-(point - centre)[1], (point - centre)[0]]) for point, _ in contacts]
+    for spin, (_, normal) in zip(spins, contacts):
+        push = float((vel + spin) @ normal)
+        if push > 0.0:
+            vel = vel - push * normal
+    if any(float((vel + spin) @ normal) > 1e-9 for spin, (_, normal) in zip(spins, contacts)):
+        return slid, 0.0
     return vel, omega
