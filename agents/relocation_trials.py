@@ -6,8 +6,13 @@ An episode maps the office (``route="loop"``: the corridor loop once and a half,
 kidnaps the robot every ``kidnap_every`` steps to a random point of the mapped corridor with a
 random heading (the plan resumes towards the next corner). For each kidnap the trial records the
 first ``relocalized`` step within ``window`` steps and the signed error of the estimate then (x and
-y, as in Table 1). A kidnap counts as relocated when that error is under ``success_radius``; it is
-missed when no relocation fires in the window, wrong when one fires farther off.
+y, as in Table 1). A relocation can only be as right as the map it finds itself in, and a map built
+over a long tour is off by its own drift (a few tenths of a degree of heading at the start turn the
+far end of the office by decimetres). So the outcome is judged in the map's frame: the true pose is
+carried into it by the rigid fit of the true to the estimated positions of the mapped features within
+``align_radius`` of the robot (``map_error_x``/``map_error_y``). A kidnap counts as relocated when that
+error is under ``success_radius``. It is missed when no relocation fires in the window, and wrong when
+one fires farther off.
 """
 
 from __future__ import annotations
@@ -22,6 +27,21 @@ import slam_gym  # noqa: F401
 from agents.policies import PlanFollower
 from agents.routes import CORRIDOR_LOOP, OFFICE_TOUR, corridor_loop_point
 from slam_gym.results_io import save_figure
+from slam_gym.slam.geometry import rigid_fit
+
+
+def map_frame_error(view, true_pose, estimate, align_radius: float = 4.0):
+    """``estimate[:2]`` minus the true position carried into the map's frame (see the module
+    docstring); None when fewer than three mapped features lie within ``align_radius``."""
+    truth = view.true_positions
+    known = np.isfinite(truth[:, 0])
+    near = known & (np.hypot(truth[:, 0] - true_pose[0], truth[:, 1] - true_pose[1]) < align_radius)
+    if near.sum() < 3:
+        return None
+    x, y, th = rigid_fit(truth[near], view.positions[near])
+    c, s = math.cos(th), math.sin(th)
+    aligned = (c * true_pose[0] - s * true_pose[1] + x, s * true_pose[0] + c * true_pose[1] + y)
+    return float(estimate[0] - aligned[0]), float(estimate[1] - aligned[1])
 
 
 def run_episode(
@@ -65,6 +85,10 @@ def run_episode(
         before = info["true_pose"].copy()
         base.teleport(float(point[0]), float(point[1]), float(rng.uniform(-math.pi, math.pi)))
         policy.index = corner
+        # The plan is driven from the true pose: the last info still holds the pose before the
+        # kidnap, which can be within reach of the new corner and skip it (then the plan heads
+        # through a wall).
+        info = {**info, "true_pose": base.true_pose}
         found = None
         slam_ms = []
         for step in range(kidnap_every):
@@ -73,20 +97,24 @@ def run_episode(
             slam_ms.append((time.perf_counter() - t0) * 1e3)
             if found is None and info["relocalized"] and step < window:
                 est = np.asarray(obs["pose_estimate"], dtype=float)
+                in_map = map_frame_error(base.estimated_map(), info["true_pose"], est)
                 found = (step + 1, est[0] - info["true_pose"][0], est[1] - info["true_pose"][1],
-                         abs(math.remainder(est[2] - info["true_pose"][2], 2 * math.pi)))
+                         abs(math.remainder(est[2] - info["true_pose"][2], 2 * math.pi)), in_map)
         row = {
             "seed": seed, "kidnap": k, "feature_distinctiveness": feature_distinctiveness,
             "memory_limit": memory_limit, "route": route, "jump_m": float(np.hypot(*(point - before[:2]))),
             "n_features": info["n_features"], "step_ms": float(np.mean(slam_ms)),
         }
         if found is None:
-            row.update(outcome="missed", steps_to_relocate=None, error_x=None, error_y=None, error_theta=None)
+            row.update(outcome="missed", steps_to_relocate=None, error_x=None, error_y=None, error_theta=None,
+                       map_error_x=None, map_error_y=None)
         else:
-            steps, ex, ey, eth = found
-            ok = math.hypot(ex, ey) < success_radius
+            steps, ex, ey, eth, in_map = found
+            mx, my = in_map if in_map is not None else (ex, ey)
+            ok = math.hypot(mx, my) < success_radius
             row.update(outcome="relocated" if ok else "wrong", steps_to_relocate=steps,
-                       error_x=float(ex), error_y=float(ey), error_theta=float(eth))
+                       error_x=float(ex), error_y=float(ey), error_theta=float(eth),
+                       map_error_x=float(mx), map_error_y=float(my))
         row["final_pose_error"] = info["pose_error"]
         rows.append(row)
     env.close()
@@ -96,7 +124,8 @@ def run_episode(
 
 
 def summarize(rows: list[dict]) -> dict:
-    """Table 1: relocation error mean +- SD (x, y) over relocated kidnaps, and the outcome rates."""
+    """Table 1: relocation error mean +- SD (x, y) over the kidnaps that relocated (right or wrong),
+    against the truth and in the map's frame (``map_error_*``), and the outcome rates."""
     out = {}
     for mode in sorted({r["feature_distinctiveness"] for r in rows}, key=str):
         for limit in sorted({r["memory_limit"] for r in rows}, key=lambda v: (v is None, v or 0)):
@@ -107,6 +136,8 @@ def summarize(rows: list[dict]) -> dict:
             ok = [r for r in rs if r["outcome"] == "relocated"]
             ex = np.array([r["error_x"] for r in fired])
             ey = np.array([r["error_y"] for r in fired])
+            mx = np.array([r.get("map_error_x", r["error_x"]) for r in fired])
+            my = np.array([r.get("map_error_y", r["error_y"]) for r in fired])
             key = f"{mode}" + ("" if limit is None else f", memory_limit={limit}")
             out[key] = {
                 "kidnaps": len(rs),
@@ -117,6 +148,8 @@ def summarize(rows: list[dict]) -> dict:
                 "error_x_sd": float(ex.std()) if len(ex) else None,
                 "error_y_mean": float(ey.mean()) if len(ey) else None,
                 "error_y_sd": float(ey.std()) if len(ey) else None,
+                "map_error_x_sd": float(mx.std()) if len(mx) else None,
+                "map_error_y_sd": float(my.std()) if len(my) else None,
                 "mean_steps_to_relocate": float(np.mean([r["steps_to_relocate"] for r in fired])) if fired else None,
             }
     return out

@@ -228,8 +228,12 @@ def memory(args: argparse.Namespace) -> int:
         print(f"| {key} | {row['slam_ms_mean']['mean']:.2f} | {row['final_map_error']['mean']:.3f} +- "
               f"{row['final_map_error']['sd']:.3f} | {row['n_features']['mean']:.0f} | {row['n_forgotten']['mean']:.0f} |")
     for key, row in fig4.items():
-        print(f"fig. 4 {key}: success {row['success_rate']:.0%} of {row['kidnaps']}, x {row['error_x_mean']:+.3f} +- "
-              f"{row['error_x_sd']:.3f}, y {row['error_y_mean']:+.3f} +- {row['error_y_sd']:.3f}")
+        if row["error_x_mean"] is None:
+            print(f"fig. 4 {key}: no relocation fired in {row['kidnaps']} kidnaps")
+            continue
+        print(f"fig. 4 {key}: success {row['success_rate']:.0%} of {row['kidnaps']} ({row['missed']} missed, "
+              f"{row['wrong']} wrong), x {row['error_x_mean']:+.3f} +- {row['error_x_sd']:.3f}, y {row['error_y_mean']:+.3f} +- "
+              f"{row['error_y_sd']:.3f} (in the map's frame: SD {row['map_error_x_sd']:.3f}, {row['map_error_y_sd']:.3f})")
     print(f"wrote {args.out}/fig2_time_vs_memory.png, fig3_maps.png, memory_summary.json")
     return 0
 

@@ -45,7 +45,7 @@ def render_frame(env) -> np.ndarray:
         cv2.line(canvas, tuple(map(int, a)), tuple(map(int, b)), (20, 20, 20), thickness)
     for u, v in px(world.features.positions):
         cv2.circle(canvas, (int(u), int(v)), 2, (170, 170, 170), -1)
-    view = env._estimator.map()
+    view = env.estimated_map()
     if view.links is not None:
         for a, b in view.links:
             cv2.line(canvas, tuple(map(int, px(a)[0])), tuple(map(int, px(b)[0])), (240, 150, 0), 1, cv2.LINE_AA)

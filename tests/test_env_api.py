@@ -2,6 +2,7 @@
 
 import copy
 import functools
+import math
 import pickle
 import warnings
 
@@ -161,6 +162,40 @@ def test_collision_is_reported_and_penalised(make_env):
     assert any(i[4]["collision"] for i in infos)
     assert min(i[1] for i in infos) < 0
     assert env.unwrapped.true_pose[1] > 4.0  # the wall stopped it
+
+
+@pytest.mark.parametrize("turn", [(-0.5, 0.5), (0.5, -0.5)])
+def test_robot_against_a_wall_nose_first_can_turn_away(make_env, turn):
+    """Turning in place against a wall backs the body off (the wall's push) instead of pinning the
+    robot: it used to stay jammed forever, with the encoders counting a turn that never happened."""
+    env = make_env()
+    env.reset(seed=0, options={"pose": (6.0, 4.3, -np.pi / 2)})  # facing the wall y = 4
+    for _ in range(20):
+        *_, info = env.step(np.ones(2, np.float32))
+    assert info["collision"]
+    heading = env.unwrapped.true_pose[2]
+    for _ in range(30):
+        env.step(np.array(turn, np.float32))
+        assert env.unwrapped.true_pose[1] > 4.0 + 0.02  # never into the wall (half its thickness)
+    turned = abs(math.remainder(env.unwrapped.true_pose[2] - heading, 2 * math.pi))
+    assert turned > 1.0
+
+
+def test_estimated_map_is_the_slam_map_with_its_truth():
+    env = ScoutSLAMEnv()
+    with pytest.raises(gym.error.ResetNeeded):
+        env.estimated_map()
+    env.reset(seed=0)
+    for _ in range(30):
+        *_, info = env.step(np.array([0.6, 0.8], np.float32))
+    view = env.estimated_map()
+    assert len(view.positions) == info["n_features"] > 3
+    mapped = np.isfinite(view.true_positions[:, 0])
+    rms = np.sqrt(np.mean(np.sum((view.positions[mapped] - view.true_positions[mapped]) ** 2, axis=1)))
+    assert rms == pytest.approx(info["map_error"])
+    odometry = ScoutSLAMEnv(slam="odometry")
+    odometry.reset(seed=0)
+    assert len(odometry.estimated_map().positions) == 0
 
 
 def test_human_render_opens_a_window_with_dummy_video_driver(monkeypatch):

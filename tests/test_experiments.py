@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from slam_gym.cli import main
@@ -18,6 +19,28 @@ def test_relocation_table1_relocates_every_kidnap_accurately(tmp_path):
         assert abs(row["error_x_mean"]) < 0.3 and row["error_x_sd"] < 0.4
     assert (out / "table1_errors.png").stat().st_size > 1000
     assert "paper" in (out / "table1.md").read_text() or "| distinct |" in (out / "table1.md").read_text()
+
+
+def test_relocation_is_judged_in_the_map_frame():
+    """A map turned by 3 degrees about the start: a robot that relocates exactly within it, 10 m
+    away, is 0.5 m off the truth but right in its map; with fewer than three features near the robot
+    there is no frame to judge in."""
+    from agents.relocation_trials import map_frame_error
+    from slam_gym.envs.estimators import MapView
+
+    rng = np.random.default_rng(0)
+    truth = rng.uniform([8.0, -2.0], [12.0, 2.0], (12, 2))
+    c, s = np.cos(0.05), np.sin(0.05)
+    turn = np.array([[c, -s], [s, c]])
+    view = MapView(truth @ turn.T, np.zeros((12, 2, 2)), truth)
+    true_pose = np.array([10.0, 0.0, 0.3])
+    estimate = np.array([*(turn @ true_pose[:2]), 0.35])
+    assert np.hypot(*(estimate[:2] - true_pose[:2])) > 0.45
+    np.testing.assert_allclose(map_frame_error(view, true_pose, estimate), (0.0, 0.0), atol=1e-9)
+    off = estimate + [0.3, 0.0, 0.0]
+    np.testing.assert_allclose(map_frame_error(view, true_pose, off), (0.3, 0.0), atol=1e-9)
+    far = np.array([30.0, 0.0, 0.0])
+    assert map_frame_error(view, far, far) is None
 
 
 def test_memory_figures_respect_the_limits(tmp_path):

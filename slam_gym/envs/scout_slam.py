@@ -238,6 +238,14 @@ class ScoutSLAMEnv(gym.Env):
     def world(self) -> World:
         return self._world
 
+    def estimated_map(self):
+        """The SLAM's current map as ``slam_gym.envs.estimators.MapView``: estimated feature (or
+        landmark) positions and covariances, and row by row the true position each one should match
+        (NaN for features born from clutter). Empty for ``slam="odometry"`` and ``slam=None``."""
+        if self._world is None:
+            raise gym.error.ResetNeeded("call reset() before estimated_map()")
+        return self._estimator.map()
+
     @property
     def true_pose(self) -> np.ndarray:
         return self._robot.pose
@@ -344,7 +352,7 @@ class ScoutSLAMEnv(gym.Env):
                 nees = float(err @ np.linalg.solve(cov, err))
             except np.linalg.LinAlgError:
                 nees = 0.0
-        view = self._estimator.map()
+        view = self.estimated_map()
         mapped = np.isfinite(view.true_positions[:, 0])
         if mapped.any():
             diff = view.positions[mapped] - view.true_positions[mapped]
