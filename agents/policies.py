@@ -77,10 +77,7 @@ class PlanFollower:
             if self.done:
                 return np.zeros(2, np.float32)
             goal = self.waypoints[self.index % len(self.waypoints)]
-        error = (np.arctan2(goal[1] - y, goal[0] - x) - theta + np.pi) % (2 * np.pi) - np.pi
-        turn = float(np.clip(2.0 * error, -1.0, 1.0))
-        forward = max(0.0, 1.0 - abs(error))
-        return np.clip(np.array([forward - turn / 2, forward + turn / 2]), -1, 1).astype(np.float32)
+        return _steer(x, y, theta, goal)
 
 
 def _steer(x: float, y: float, theta: float, goal) -> np.ndarray:
