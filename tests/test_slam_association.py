@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from slam_gym.slam.association import (binary_d2, chi2_threshold, exhaustive_jc, individual_d2, individual_test,
-                                       jcbb, joint_d2, known_association, nearest_neighbour, point_distance_var,
-                                       unary_test)
+from slam_gym.slam.association import (binary_d2, chi2_threshold, drop_ambiguous, exhaustive_jc, individual_d2,
+                                       individual_test, jcbb, joint_d2, known_association, nearest_neighbour,
+                                       point_distance_var, unary_test)
 from slam_gym.slam.ekf import FeatureEKF
 from slam_gym.slam.geometry import wrap_angle
 
@@ -122,6 +122,37 @@ def test_jcbb_rejects_spurious_observations_that_nn_accepts():
     res = jcbb(z, zhat, S_pred, R, ok, 0.95)
     assert res.n_pairs == 1
     assert exhaustive_jc(z, zhat, S_pred, R, ok, 0.95).n_pairs == 1
+
+
+@pytest.mark.parametrize("offset,dropped", [(0.04, True), (0.08, False)])
+def test_drop_ambiguous_nulls_only_the_pairing_a_close_twin_explains_as_well(offset, dropped):
+    """The row of features plus a twin of feature 3 a few centimetres to its side (the other corner
+    of a door jamb), with the simulator's sensor noise (2 cm, 1 deg). Both explain observation 3
+    individually. At 4 cm the swap costs the hypothesis under 4 in joint chi-square, so that pairing is
+    dropped; at 8 cm it costs more and stays. The other pairings always stay: swapping one of them
+    breaks the common pose error."""
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+
+    def problem(twin):
+        ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+        if twin:
+            ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, offset]])), np.diag([1e-8, 1e-10]))
+        zhat, S_pred = build_problem(ekf)
+        z = observe_from(np.array([0.0, 0.02, 0.0]), np.stack([np.full(7, 2.0), ys], axis=1))
+        _, ok = individual_test(z, zhat, S_pred, R_env, 0.99)
+        return z, zhat, S_pred, ok
+
+    z, zhat, S_pred, ok = problem(twin=True)
+    assert ok[3, 3] and ok[3, 7] and ok.sum() == 8  # only observation 3 has two candidates
+    res = jcbb(z, zhat, S_pred, R_env, ok, 0.95)
+    np.testing.assert_array_equal(res.assoc, np.arange(7))
+    expected = np.arange(7)
+    if dropped:
+        expected[3] = -1
+    np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, res.assoc, 4.0), expected)
+    z, zhat, S_pred, ok = problem(twin=False)  # nothing to swap with: nothing dropped
+    res = jcbb(z, zhat, S_pred, R_env, ok, 0.95)
+    np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, res.assoc, 4.0), res.assoc)
 
 
 def random_instance(rng, m, c):

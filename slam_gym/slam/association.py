@@ -137,6 +137,40 @@ def joint_test(z, zhat, S_pred, R, assoc, confidence) -> bool:
     return h == 0 or joint_d2(z, zhat, S_pred, R, assoc) <= chi2_threshold(confidence, 2 * h)
 
 
+def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float) -> np.ndarray:
+    """Null the pairings of a jointly compatible hypothesis that another feature explains about as well.
+
+    JCBB resolves the ambiguity that a shared pose error creates (every pairing shifts together), but
+    not that of two features a few centimetres apart, such as the corners on either side of a door
+    jamb. Whichever of the twins it picks, the hypothesis stays jointly compatible. A wrong pick
+    pulls the map by the twins' separation, and over a long run that drives the filter
+    overconfident (Neira & Tardos 2001 also leave out pairings that are not clearly determined).
+    For each pairing (i, j) and each other allowed feature j' of observation i that the hypothesis
+    does not use, the hypothesis with (i, j') is scored. The pairing is dropped (the observation gets
+    the null pairing) when some swap's joint distance comes within ``margin`` of the hypothesis' own.
+    Returns the new ``assoc`` (m,), candidate index or -1.
+    """
+    assoc = np.asarray(assoc, dtype=np.intp).copy()
+    compatible = np.asarray(compatible, bool)
+    paired = np.flatnonzero(assoc >= 0)
+    if len(paired) == 0 or compatible[paired].sum(axis=1).max() < 2:
+        return assoc
+    best = joint_d2(z, zhat, S_pred, R, assoc)
+    used = set(assoc[paired].tolist())
+    ambiguous = []
+    for i in paired:
+        for j in np.flatnonzero(compatible[i]).tolist():
+            if j in used:
+                continue
+            trial = assoc.copy()
+            trial[i] = j
+            if joint_d2(z, zhat, S_pred, R, trial) - best < margin:
+                ambiguous.append(i)
+                break
+    assoc[ambiguous] = -1
+    return assoc
+
+
 @dataclass(frozen=True)
 class JCBBResult:
     assoc: np.ndarray  # (m,) candidate index or -1

@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..validation import choice, flag, integer, number, optional_integer
-from .association import chi2_threshold, jcbb, known_association, nearest_neighbour, unary_test
+from .association import (chi2_threshold, drop_ambiguous, jcbb, known_association, nearest_neighbour,
+                          unary_test)
 from .bars import BarMap
 from .ekf import FeatureEKF
 from .geometry import observe_points, wrap_angle, wrap_half
@@ -69,6 +70,9 @@ class FeatureSLAMConfig:
     initial_pose_std: tuple = (0.0, 0.0, 0.0)
     joseph: bool = False  # Joseph-form covariance update (slower, tolerant of suboptimal gains)
     jcbb_max_nodes: int = 5_000  # bounds the worst case (~tens of ms); the result is then the best found
+    # A pairing that another mapped feature explains within this joint chi-square distance is left
+    # out (``association.drop_ambiguous``); None keeps every JCBB pairing.
+    ambiguity_margin: float | None = 4.0
     # Clutter: a feature seen once is dropped after this many scans that should have seen it again.
     tentative_max_misses: int = 3
     tentative_max_age: int = 30  # steps: a once-seen feature not seen again by then is dropped
@@ -113,6 +117,8 @@ class FeatureSLAMConfig:
         object.__setattr__(self, "initial_pose_std", _std_triple("initial_pose_std", self.initial_pose_std))
         flag("joseph", self.joseph)
         integer("jcbb_max_nodes", self.jcbb_max_nodes, 1)
+        if self.ambiguity_margin is not None:
+            number("ambiguity_margin", self.ambiguity_margin, 0.0, low_open=True)
         integer("tentative_max_misses", self.tentative_max_misses, 1)
         integer("tentative_max_age", self.tentative_max_age, 1)
         optional_integer("memory_limit", self.memory_limit, 1)
@@ -314,8 +320,11 @@ class FeatureSLAM:
             ro = rows[order]
             res = jcbb(z[ro], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
                        c.jcbb_max_nodes, d2[ro][:, cand])
+            chosen = res.assoc
+            if c.ambiguity_margin is not None:
+                chosen = drop_ambiguous(z[ro], zhat[cand], S_pred, R, sub[order], chosen, c.ambiguity_margin)
             a = np.full(len(rows), -1, dtype=np.intp)
-            a[order] = res.assoc
+            a[order] = chosen
         paired = a >= 0
         assoc[rows[paired]] = cand[a[paired]]
         return assoc, may_be_new, pred
