@@ -53,6 +53,25 @@ def test_relocation_after_kidnaps(seed, bars):
     assert np.hypot(e[0], e[1]) < 0.2
 
 
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_short_kidnap_is_a_relocation_not_a_false_alarm(seed):
+    """Half a metre along the loop and a quarter radian: close enough that the filter's own pose is
+    within the loose restart covariance of the proof, but far outside the proof's real precision. It
+    must be reported as a relocation, and the pose must be the proved one."""
+    w, slam = make(seed, clutter_rate=0.3, pd=0.9)
+
+    def short(t, pose):
+        return np.array([pose[0] + 0.5 * np.cos(pose[2]), pose[1] + 0.5 * np.sin(pose[2]),
+                         wrap_angle(pose[2] + 0.25)])
+
+    out = run_loop(w, slam, 360, kidnap_at=(300,), kidnap_to=short)
+    reports = [r for _, r, _ in out]
+    reloc = [t for t, r in enumerate(reports, 1) if r.relocalized]
+    assert len(reloc) == 1 and 300 <= reloc[0] <= 310, reloc
+    e = pose_error(out[-1][0], reports[-1].pose)
+    assert np.hypot(e[0], e[1]) < 0.15 and abs(e[2]) < 0.05, e
+
+
 def map_error(w, slam):
     conf = slam.memory.n_seen >= 2
     means = slam.ekf.feature_means[conf]

@@ -426,10 +426,14 @@ class FeatureSLAM:
         # believed it was (within both uncertainties) was a false alarm, e.g. a map thinned by
         # forgetting: keep the filter, with its pose-map correlations, and report no relocation.
         # (A long loss ending where dead reckoning says, a kidnap and a return, still counts.)
+        # The proof's own uncertainty is that of its least-squares fit (``proof_pose_std``), not
+        # the loose covariance the filter restarts with: against that one, a short kidnap (half a
+        # metre, a quarter radian) passed for a false alarm and the filter kept the wrong pose.
         prior, prior_cov = self.ekf.x[:3].copy(), self.ekf.P[:3, :3]
         d = res.pose - prior
         d[2] = wrap_angle(d[2])
-        consistent = float(d @ np.linalg.solve(prior_cov + res.pose_cov, d)) <= self._false_alarm_gate
+        proof_cov = np.diag(np.square(self.reloc_params.proof_pose_std))
+        consistent = float(d @ np.linalg.solve(prior_cov + proof_cov, d)) <= self._false_alarm_gate
         brief = self.t - self._lost_since <= self.config.kidnap_consecutive + self.config.relocation_scans
         moved = not (consistent and brief)
         if moved:
