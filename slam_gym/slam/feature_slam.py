@@ -316,12 +316,13 @@ class FeatureSLAM:
         else:
             S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
             # Fewest candidates first: the tree narrows early, so the bound prunes more.
-            order = np.argsort(sub.sum(axis=1), kind="stable")
+            n_allowed = sub.sum(axis=1)
+            order = np.argsort(n_allowed, kind="stable")
             ro = rows[order]
             res = jcbb(z[ro], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
                        c.jcbb_max_nodes, d2[ro][:, cand])
             chosen = res.assoc
-            if c.ambiguity_margin is not None:
+            if c.ambiguity_margin is not None and n_allowed.max() > 1:
                 chosen = drop_ambiguous(z[ro], zhat[cand], S_pred, R, sub[order], chosen, c.ambiguity_margin)
             a = np.full(len(rows), -1, dtype=np.intp)
             a[order] = chosen
@@ -492,12 +493,13 @@ class FeatureSLAM:
         # Clutter that became a feature is never seen again: drop unconfirmed features that were in
         # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.
         n_rejected = 0
-        if c.association != "known" and self.n_features:
+        tentative = self.memory.n_seen == 1  # misses only ever decide about these
+        if c.association != "known" and tentative.any():
             hit = np.zeros(self.n_features, bool)
             hit[assoc[paired]] = True
-            self.misses[self._in_view() & ~hit] += 1
+            self.misses[self._in_view() & ~hit & tentative] += 1
             stale = (self.misses >= c.tentative_max_misses) | (self.t - self.memory.last_seen > c.tentative_max_age)
-            bad = np.flatnonzero((self.memory.n_seen == 1) & stale)
+            bad = np.flatnonzero(tentative & stale)
             if len(bad):
                 _, remap = self._remove(bad)
                 assoc = np.where(paired, remap[np.maximum(assoc, 0)], -1)
