@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf as _dpotrf, dtrtrs as _dtrtrs
 from scipy.stats import chi2
 
+from .ekf import repeated_block_diag
 from .geometry import wrap_angle, wrap_half
 
 
@@ -326,8 +327,7 @@ def _jcbb_unambiguous(z, zhat, S_pred, R, compatible, thr):
     rows[0::2] = 2 * feats
     rows[1::2] = 2 * feats + 1
     S = S_pred[rows][:, rows]
-    d = np.arange(m)
-    S.reshape(m, 2, m, 2)[d, :, d, :] += R
+    S += repeated_block_diag(m, R)
     L, info = _dpotrf(S, lower=1, clean=1)
     if info != 0 or not (L.diagonal() > 0.0).all():
         return None

@@ -31,7 +31,7 @@ def _feature_cols(idx) -> np.ndarray:
 _RB_CACHE: dict = {}
 
 
-def _block_diag_r(k: int, R: np.ndarray) -> np.ndarray:
+def repeated_block_diag(k: int, R: np.ndarray) -> np.ndarray:
     """blockdiag(R, ..., R) (k blocks), cached: the sensor noise is the same scan after scan."""
     key = (k, R.tobytes())
     Rb = _RB_CACHE.get(key)
@@ -189,7 +189,7 @@ class FeatureEKF:
         PHt = self.P[:, cols] @ Hs.T  # N x 2k, the only place the whole state is touched per column
         S = Hs @ PHt[cols]
         S = 0.5 * (S + S.T)
-        S += _block_diag_r(k, R)
+        S += repeated_block_diag(k, R)
         L, info = dpotrf(S, lower=1, clean=1)
         if info != 0:
             raise np.linalg.LinAlgError("innovation covariance is not positive definite")
@@ -204,7 +204,7 @@ class FeatureEKF:
         self.x += W @ v
         self.x[2] = wrap_angle_scalar(float(self.x[2]))
         if self.joseph:
-            Rb = _block_diag_r(k, R)
+            Rb = repeated_block_diag(k, R)
             K = W @ Linv
             A = self.P - K @ PHt.T  # (I - K H) P
             AHt = A[:, cols] @ Hs.T  # (I - K H) P H^T
