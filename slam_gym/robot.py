@@ -127,9 +127,11 @@ class Robot:
         self._stale_contacts = False
         for _ in range(cfg.substeps):
             heading = self.body.angle + half  # chord direction of this substep's arc
-            vel = np.array([chord_speed * math.cos(heading), chord_speed * math.sin(heading)])
-            vel, w = _slide(vel, omega, np.array(self.body.position), contacts)
-            self.body.velocity = (float(vel[0]), float(vel[1]))
+            vx, vy, w = chord_speed * math.cos(heading), chord_speed * math.sin(heading), omega
+            if contacts:
+                vel, w = _slide(np.array([vx, vy]), omega, np.array(self.body.position), contacts)
+                vx, vy = float(vel[0]), float(vel[1])
+            self.body.velocity = (vx, vy)
             self.body.angular_velocity = w
             self.space.step(h)
             contacts = _contacts(self.body)

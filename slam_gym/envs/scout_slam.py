@@ -71,6 +71,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from slam_gym.config import RANGES_STRIDE, Configs, make_configs
 from slam_gym.envs.estimators import make_estimator
@@ -332,7 +333,8 @@ class ScoutSLAMEnv(gym.Env):
         # OccupancyGrid.cell_of, one coordinate at a time: truncation equals its floor once clipped.
         c = ((pose[0] + along * directions[:, 0:1]) - grid.origin[0]) / grid.resolution
         r = ((pose[1] + along * directions[:, 1:2]) - grid.origin[1]) / grid.resolution
-        flat = np.clip(r.astype(np.intp), 0, rows - 1) * cols + np.clip(c.astype(np.intp), 0, cols - 1)
+        flat = (np.minimum(np.maximum(r.astype(np.intp), 0), rows - 1) * cols
+                + np.minimum(np.maximum(c.astype(np.intp), 0), cols - 1))
         flat = flat.ravel()
         seen = self._seen.reshape(-1)
         fresh = flat[self._reachable_flat[flat] & ~seen[flat]]
@@ -347,16 +349,15 @@ class ScoutSLAMEnv(gym.Env):
         est, cov = out.pose, out.covariance
         err = np.array([est[0] - truth[0], est[1] - truth[1], float(wrap_angle(est[2] - truth[2]))])
         nees = 0.0
-        if np.any(cov):
-            try:
-                nees = float(err @ np.linalg.solve(cov, err))
-            except np.linalg.LinAlgError:
-                nees = 0.0
+        if cov.any():
+            # LAPACK's general solve (what np.linalg.solve calls) without numpy's wrapper overhead.
+            _, _, x, singular = _dgesv(cov, err)
+            nees = 0.0 if singular else float(err @ x)
         view = self.estimated_map()
         mapped = np.isfinite(view.true_positions[:, 0])
         if mapped.any():
             diff = view.positions[mapped] - view.true_positions[mapped]
-            self._map_error = float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
+            self._map_error = math.sqrt(float(np.vdot(diff, diff)) / len(diff))
         else:
             self._map_error = 0.0
         return {

@@ -137,7 +137,8 @@ class RingCamera:
         # A wall column has one depth, a floor or ceiling row one plane distance: shade per line.
         wall_entry = (column * PANEL_ROWS * SHADE_LEVELS + _shade_level(dist))[None, :] + band * SHADE_LEVELS
         entry = np.where(on_wall, wall_entry, self._tile_entries(pose, directions))
-        return self.palette[entry]
+        # take() along axis 0 gathers whole RGB rows; it is several times faster than palette[entry].
+        return np.take(self.palette, entry, axis=0)
 
     def _tile_entries(self, pose: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """Palette entries of the tiled floor and ceiling as if no wall stood in front (H, W).

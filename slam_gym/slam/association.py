@@ -138,7 +138,7 @@ def joint_test(z, zhat, S_pred, R, assoc, confidence) -> bool:
     return h == 0 or joint_d2(z, zhat, S_pred, R, assoc) <= chi2_threshold(confidence, 2 * h)
 
 
-def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float) -> np.ndarray:
+def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=None) -> np.ndarray:
     """Null the pairings of a jointly compatible hypothesis that another feature explains about as well.
 
     JCBB resolves the ambiguity that a shared pose error creates (every pairing shifts together), but
@@ -150,6 +150,8 @@ def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float) -> np.n
     For each pairing (i, j) and each other allowed feature j' of observation i that the hypothesis
     does not use, the hypothesis with (i, j') is scored. The pairing is dropped (the observation gets
     the null pairing) when some swap's joint distance comes within ``margin`` of the hypothesis' own.
+    ``scores``: optional {tuple(assoc): joint distance} of hypotheses already scored (from
+    ``jcbb_few_nulls``); the others are computed.
     Returns the new ``assoc`` (m,), candidate index or -1.
     """
     assoc = np.asarray(assoc, dtype=np.intp).copy()
@@ -157,7 +159,14 @@ def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float) -> np.n
     paired = np.flatnonzero(assoc >= 0)
     if len(paired) == 0 or compatible[paired].sum(axis=1).max() < 2:
         return assoc
-    best = joint_d2(z, zhat, S_pred, R, assoc)
+    scores = {} if scores is None else scores
+
+    def score(hyp):
+        key = tuple(hyp.tolist())
+        d2 = scores.get(key)
+        return joint_d2(z, zhat, S_pred, R, hyp) if d2 is None else d2
+
+    best = score(assoc)
     used = set(assoc[paired].tolist())
     ambiguous = []
     for i in paired:
@@ -166,7 +175,7 @@ def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float) -> np.n
                 continue
             trial = assoc.copy()
             trial[i] = j
-            if joint_d2(z, zhat, S_pred, R, trial) - best < margin:
+            if score(trial) - best < margin:
                 ambiguous.append(i)
                 break
     assoc[ambiguous] = -1
@@ -219,20 +228,16 @@ def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: in
 
     row_n = compatible.sum(axis=1)
     if max_nodes >= m + 1 and row_n.min() == 1 and row_n.max() == 1 and compatible.sum(axis=0).max() <= 1:
-        fast = _jcbb_unambiguous(z, zhat, S_pred, R, compatible, thr_arr)
-        if fast is not None:
-            return fast
+        feats = compatible.argmax(axis=1)
+        prefix = _prefix_d2(z, zhat, S_pred, R, np.arange(m)[None, :], feats[None, :])
+        if prefix is not None and (prefix[0] <= thr_arr).all():
+            return JCBBResult(feats.astype(np.intp), m, float(prefix[0, -1]), m + 1, True)
     nu_all = innovations(z, zhat)
 
     if ic_d2 is None:
         ic_d2 = individual_d2(z, zhat, S_pred, R)
     # Trying the most likely pairing first finds a good "best" early, which is what makes the bound bite.
-    cands = [[] for _ in range(m)]
-    ii, jj = np.nonzero(compatible)
-    for i, j, v in zip(ii.tolist(), jj.tolist(), ic_d2[ii, jj].tolist()):
-        cands[i].append((v, j))
-    cands = [[j for _, j in sorted(ci, key=lambda t: t[0])] if len(ci) > 1 else [ci[0][1]] if ci else []
-             for ci in cands]
+    cands = _ordered_candidates(compatible, ic_d2)
     # Per (observation, feature) scalars as Python floats: the tree is walked in Python, where
     # indexing a list is much cheaper than indexing an array.
     nu0, nu1 = nu_all[..., 0].tolist(), nu_all[..., 1].tolist()
@@ -313,32 +318,163 @@ def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: in
 def _joint_thresholds(confidence: float, m: int):
     """chi-square gates of hypotheses with 1..m pairings (2h dof), as an array and a list."""
     thr = [chi2_threshold(confidence, 2 * h) for h in range(1, m + 1)]
-    return np.array(thr), thr
+    arr = np.array(thr)
+    arr.flags.writeable = False
+    return arr, thr
 
 
-def _jcbb_unambiguous(z, zhat, S_pred, R, compatible, thr):
-    """JCBB result for a one-to-one ``compatible`` (see ``jcbb``), or None if the full hypothesis has a
-    prefix that fails the joint test (then the search decides)."""
+def joint_gates(confidence: float, m: int) -> np.ndarray:
+    """(m,) joint-compatibility gates of hypotheses with 1..m pairings (chi-square, 2h dof), read-only."""
+    return _joint_thresholds(confidence, m)[0]
+
+
+def jcbb_few_nulls(z, zhat, S_pred, R, compatible, confidence: float = 0.95, ic_d2=None,
+                   max_nulls: int = 1, max_hypotheses: int = 64):
+    """JCBB's answer found by scoring whole hypotheses, when it pairs all but ``max_nulls`` of the
+    observations that have a candidate; ``None`` when it does not (or the hypotheses are too many):
+    then the tree search (``jcbb``) decides.
+
+    JCBB returns the admissible hypothesis (every pairing allowed, no feature twice, every prefix
+    ending in a pairing jointly compatible) with the most pairings, then the smallest joint distance
+    (see ``jcbb``). Let m' be the number of observations with at least one allowed feature. Level
+    L = 0, 1, ..., ``max_nulls`` holds the injective hypotheses that pair all but L of them. If some
+    hypothesis of level L is admissible and none of a lower level is, the answer is the admissible
+    one of level L with the smallest distance. Each level is scored in one batch (stacked innovation
+    covariances, Cholesky-factorised together; a hypothesis' prefix distances are the running sums
+    of its whitened innovation). On the office scans this settles the common cases at a fraction of
+    the tree's cost: the one-to-one scan, the one whose full hypothesis fails a prefix test by
+    chance (about 1 scan in 8 at the 95% gate), and the scan with a twin feature or two (door jambs).
+
+    Returns ``(result, scores)``: ``scores`` maps the tuple ``assoc`` of every hypothesis scored at the
+    answer's level to its joint distance (for ``drop_ambiguous``); ``result.nodes`` counts the
+    hypotheses scored. Distances agree with the search's to rounding; exact ties go to the first
+    hypothesis enumerated. ``tests/test_slam_speed_equivalence.py`` checks it against
+    ``jcbb_reference`` and the exhaustive search.
+    """
+    z = np.asarray(z, float).reshape(-1, 2)
+    compatible = np.asarray(compatible, bool)
+    m, c = compatible.shape
+    live = np.flatnonzero(compatible.any(axis=1)) if m and c else np.zeros(0, np.intp)
+    if len(live) == 0:
+        return JCBBResult(np.full(m, -1, dtype=np.intp), 0, 0.0, 1, True), {(-1,) * m: 0.0}
+    zhat = np.asarray(zhat, float).reshape(-1, 2)
+    S_pred = np.asarray(S_pred, float)
+    R = np.asarray(R, float)
+    thr, _ = _joint_thresholds(confidence, m)
+    one_to_one = compatible.sum(axis=1).max() == 1 and compatible.sum(axis=0).max() <= 1
+    scored = 0
+    if one_to_one:
+        # No choice of feature: level 0 is the full hypothesis, level 1 drops one observation.
+        # Dropping one after the full hypothesis' first failing prefix leaves that prefix as it
+        # was, so only those up to it can make an admissible hypothesis.
+        full = np.where(compatible.any(axis=1), compatible.argmax(axis=1), -1)[None, :]
+        levels = [full]
+        if max_nulls >= 1 and len(live) > 1:
+            levels.append(None)  # built from level 0's first failure
+    else:
+        if ic_d2 is None:
+            ic_d2 = individual_d2(z, zhat, S_pred, R)
+        cands = _ordered_candidates(compatible, ic_d2)
+        levels = [nulls for nulls in range(min(max_nulls, len(live) - 1) + 1)]
+    first_failure = 0
+    for level in levels:
+        if one_to_one:
+            H = level
+            if H is None:
+                drop = live[:first_failure + 1]
+                H = np.repeat(full, len(drop), axis=0)
+                H[np.arange(len(drop)), drop] = -1
+        else:
+            H = _hypotheses(cands, live.tolist(), level, max_hypotheses)
+            if H is None:
+                return None
+            if len(H) == 0:
+                continue
+        scored += len(H)
+        mask = H >= 0
+        h = int(mask[0].sum())
+        prefix = _prefix_d2(z, zhat, S_pred, R, np.nonzero(mask)[1].reshape(len(H), h), H[mask].reshape(len(H), h))
+        if prefix is None:
+            return None
+        fail = prefix > thr[:h]
+        ok = ~fail.any(axis=1)
+        if not ok.any():
+            first_failure = int(fail[0].argmax())
+            continue
+        d2 = prefix[:, -1]
+        best = int(np.flatnonzero(ok)[np.argmin(d2[ok])])
+        scores = dict(zip(map(tuple, H.tolist()), d2.tolist()))
+        return JCBBResult(H[best].copy(), h, float(d2[best]), scored, True), scores
+    return None
+
+
+def _ordered_candidates(compatible, ic_d2) -> list:
+    """Per observation, its allowed features as a list, most likely (smallest individual distance)
+    first: the order in which the search tries them, which finds a good bound early."""
     m = compatible.shape[0]
-    feats = compatible.argmax(axis=1)
-    nu = z - zhat[feats]
-    nu[:, 1] = wrap_angle(nu[:, 1])
-    rows = np.empty(2 * m, dtype=np.intp)
-    rows[0::2] = 2 * feats
-    rows[1::2] = 2 * feats + 1
-    S = S_pred[rows][:, rows]
-    S += repeated_block_diag(m, R)
-    L, info = _dpotrf(S, lower=1, clean=1)
-    if info != 0 or not (L.diagonal() > 0.0).all():
-        return None
-    w, info = _dtrtrs(L, nu.ravel(), lower=1)
-    if info != 0:
-        return None
+    cands = [[] for _ in range(m)]
+    ii, jj = np.nonzero(compatible)
+    for i, j, v in zip(ii.tolist(), jj.tolist(), np.asarray(ic_d2)[ii, jj].tolist()):
+        cands[i].append((v, j))
+    return [[j for _, j in sorted(ci, key=lambda t: t[0])] if len(ci) > 1 else [ci[0][1]] if ci else []
+            for ci in cands]
+
+
+def _hypotheses(cands, live, nulls: int, limit: int):
+    """(K, m) injective hypotheses (-1 = null) pairing all ``live`` observations but ``nulls`` of them;
+    None if there would be more than ``limit``."""
+    m = len(cands)
+    total = 0
+    for dropped in itertools.combinations(live, nulls):
+        k = 1
+        for i in live:
+            if i not in dropped:
+                k *= len(cands[i])
+        total += k
+        if total > limit:
+            return None
+    out = []
+    for dropped in itertools.combinations(live, nulls):
+        choices = [[-1] if (i in dropped or not cands[i]) else cands[i] for i in range(m)]
+        for combo in itertools.product(*choices):
+            paired = [j for j in combo if j >= 0]
+            if len(set(paired)) == len(paired):
+                out.append(combo)
+    return np.array(out, dtype=np.intp).reshape(-1, m)
+
+
+def _prefix_d2(z, zhat, S_pred, R, obs, feats):
+    """(K, h) prefix joint distances of K hypotheses with h pairings each (observation ``obs[k]``
+    (K, h) with feature ``feats[k]``, in observation order): column i is the distance of the first
+    i + 1 pairings. None if an innovation covariance is not positive definite."""
+    K, h = feats.shape
+    nu = z[obs] - zhat[feats]
+    nu[..., 1] = wrap_angle(nu[..., 1])
+    rows = np.empty((K, 2 * h), dtype=np.intp)
+    rows[:, 0::2] = 2 * feats
+    rows[:, 1::2] = 2 * feats + 1
+    if K == 1:
+        # One hypothesis (the usual one-to-one scan): LAPACK directly, without the batch machinery.
+        r = rows[0]
+        S = S_pred[r][:, r]
+        S += repeated_block_diag(h, R)
+        L, info = _dpotrf(S, lower=1, clean=1)
+        if info != 0 or not (L.diagonal() > 0.0).all():
+            return None
+        w, info = _dtrtrs(L, nu.ravel(), lower=1)
+        if info != 0:
+            return None
+        w = w[None, :]
+    else:
+        S = S_pred[rows[:, :, None], rows[:, None, :]]
+        S += repeated_block_diag(h, R)
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return None
+        w = np.linalg.solve(L, nu.reshape(K, 2 * h, 1))[..., 0]
     w2 = w * w
-    d2 = np.cumsum(w2[0::2] + w2[1::2])
-    if (d2 > thr).any():
-        return None
-    return JCBBResult(feats.astype(np.intp), m, float(d2[-1]), m + 1, True)
+    return np.cumsum(w2[:, 0::2] + w2[:, 1::2], axis=1)
 
 
 def jcbb_reference(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: int = 50_000,

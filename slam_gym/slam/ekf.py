@@ -14,6 +14,8 @@ Cost per call, with N = 3 + 2n the state size and k the number of observations i
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.linalg.lapack import dpotrf, dtrtri
 
@@ -72,6 +74,26 @@ def block_diag_stack(blocks: np.ndarray) -> np.ndarray:
     ar = np.arange(k)
     out[ar, :, ar, :] = blocks
     return out.reshape(k * a, k * b)
+
+
+@dataclass(frozen=True)
+class PreparedUpdate:
+    """A factorised batch update (``FeatureEKF.prepare_update``), valid until the state changes."""
+
+    idx: np.ndarray  # (k,) observed features
+    R: np.ndarray  # (2, 2) sensor noise
+    cols: np.ndarray  # (3 + 2k,) state columns the observations touch
+    Hs: np.ndarray  # (2k, 3 + 2k) Jacobian on those columns
+    PHt: np.ndarray  # (N, 2k) P H^T
+    Linv: np.ndarray  # (2k, 2k) inverse Cholesky factor of S
+    W: np.ndarray  # (N, 2k) P H^T L^-T
+    v: np.ndarray  # (2k,) whitened innovation L^-1 nu
+
+    @property
+    def prefix_d2(self) -> np.ndarray:
+        """(k,) joint Mahalanobis distance of the first 1, 2, ..., k observations."""
+        v2 = self.v * self.v
+        return np.cumsum(v2[0::2] + v2[1::2])
 
 
 class FeatureEKF:
@@ -167,16 +189,47 @@ class FeatureEKF:
         return Hs
 
     # ------------------------------------------------------------------ update
-    def update(self, idx, z, R, predicted=None) -> float:
+    def update(self, idx, z, R, predicted=None, prepared: "PreparedUpdate | None" = None) -> float:
         """Batch update with observations ``z`` (k, 2) of features ``idx`` (k,), noise ``R`` (2x2).
 
         Bearing innovations are wrapped. Returns the normalised innovation squared of the batch.
         ``predicted``: optional (zhat, Hr, Hf) of features ``idx`` at the current state, as returned by
         ``predict_observations(idx)`` (data association has already computed them).
+        ``prepared``: the ``prepare_update`` of these same observations at the current state (data
+        association may have factorised it already to test the hypothesis); it is applied as is.
+        """
+        if prepared is None:
+            prepared = self.prepare_update(idx, z, R, predicted)
+        if prepared is None:
+            return 0.0
+        W, v = prepared.W, prepared.v
+        self.x += W @ v
+        self.x[2] = wrap_angle_scalar(float(self.x[2]))
+        if self.joseph:
+            Rb = repeated_block_diag(len(prepared.idx), prepared.R)
+            K = W @ prepared.Linv
+            A = self.P - K @ prepared.PHt.T  # (I - K H) P
+            AHt = A[:, prepared.cols] @ prepared.Hs.T  # (I - K H) P H^T
+            self.P = A - AHt @ K.T + K @ Rb @ K.T
+            self.P = 0.5 * (self.P + self.P.T)
+        else:
+            # numpy evaluates A @ A.T with a symmetric rank-k update (syrk) and mirrors the triangle, so
+            # W W^T is exactly symmetric and P (exactly symmetric on entry) stays so: no re-symmetrising.
+            self.P -= W @ W.T
+        return float(v @ v)
+
+    def prepare_update(self, idx, z, R, predicted=None) -> "PreparedUpdate | None":
+        """Everything ``update`` needs short of changing the state: the innovation covariance
+        S = H P H^T + R factorised (S = L L^T), the whitened innovation v = L^-1 nu and
+        W = P H^T L^-T, so that K = W L^-1 and K S K^T = W W^T. None when ``idx`` is empty.
+
+        The running sums of v^2 over consecutive observation pairs are the joint Mahalanobis distances
+        of the hypothesis' prefixes (``PreparedUpdate.prefix_d2``), which is how association tests an
+        unambiguous scan with the update's own factorisation.
         """
         idx = np.asarray(idx, dtype=np.intp)
         if len(idx) == 0:
-            return 0.0
+            return None
         z = np.asarray(z, dtype=float).reshape(-1, 2)
         R = np.asarray(R, dtype=float)
         k = len(idx)
@@ -198,23 +251,7 @@ class FeatureEKF:
         Linv, info = dtrtri(L, lower=1)
         if info != 0:
             raise np.linalg.LinAlgError("singular Cholesky factor")
-        # W = P H^T L^-T, so K = W L^-1 and K S K^T = W W^T (symmetric by construction).
-        W = PHt @ Linv.T
-        v = Linv @ nu
-        self.x += W @ v
-        self.x[2] = wrap_angle_scalar(float(self.x[2]))
-        if self.joseph:
-            Rb = repeated_block_diag(k, R)
-            K = W @ Linv
-            A = self.P - K @ PHt.T  # (I - K H) P
-            AHt = A[:, cols] @ Hs.T  # (I - K H) P H^T
-            self.P = A - AHt @ K.T + K @ Rb @ K.T
-            self.P = 0.5 * (self.P + self.P.T)
-        else:
-            # numpy evaluates A @ A.T with a symmetric rank-k update (syrk) and mirrors the triangle, so
-            # W W^T is exactly symmetric and P (exactly symmetric on entry) stays so: no re-symmetrising.
-            self.P -= W @ W.T
-        return float(v @ v)
+        return PreparedUpdate(idx, R, cols, Hs, PHt, Linv, PHt @ Linv.T, Linv @ nu)
 
     # ------------------------------------------------------------------ map management
     def add_features(self, z, R) -> np.ndarray:
@@ -289,4 +326,4 @@ def dense_textbook_update(x, P, H, nu, Rb):
     return x, 0.5 * (P + P.T)
 
 
-__all__ = ["FeatureEKF", "dense_textbook_update", "block_diag_stack"]
+__all__ = ["FeatureEKF", "PreparedUpdate", "dense_textbook_update", "block_diag_stack"]

@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..validation import choice, flag, integer, number, optional_integer
-from .association import (chi2_threshold, drop_ambiguous, jcbb, known_association, nearest_neighbour,
-                          unary_test)
+from .association import (chi2_threshold, drop_ambiguous, jcbb, jcbb_few_nulls, joint_gates,
+                          known_association, nearest_neighbour, unary_test)
 from .bars import BarMap
 from .ekf import FeatureEKF
 from .geometry import observe_points, wrap_angle, wrap_half
@@ -146,7 +146,7 @@ class FeatureSLAMConfig:
                            _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
 
 
-@dataclass(frozen=True)
+@dataclass
 class StepReport:
     """What one ``FeatureSLAM.step`` (or ``reset``) produced. Map arrays describe the map *after* the step.
 
@@ -248,7 +248,7 @@ class FeatureSLAM:
             may_be_new = (known_ids >= 0) if c.association == "known" else np.ones(m, bool)
             return self._finish(z, attrs, R, none, may_be_new, known_ids)
 
-        assoc, may_be_new, pred = self._associate(z, attrs, R, known_ids)
+        assoc, may_be_new, pred, prepared = self._associate(z, attrs, R, known_ids)
         suspicious = False
         if c.relocation:
             expected = self._expected(pred[0])
@@ -268,12 +268,13 @@ class FeatureSLAM:
             self._buffer_scan(z, attrs)
             return self._report(none, np.zeros(m, bool), kidnap_suspected=True)
         self._scans = []
-        return self._finish(z, attrs, R, assoc, may_be_new, known_ids, pred)
+        return self._finish(z, attrs, R, assoc, may_be_new, known_ids, pred, prepared)
 
     # ------------------------------------------------------------------ association
     def _associate(self, z, attrs, R, known_ids):
         """Returns (assoc (m,) map index or -1, may_be_new (m,) bool: far from every mapped feature,
-        predicted (zhat, Hr, Hf) of every mapped feature at the current state).
+        predicted (zhat, Hr, Hf) of every mapped feature at the current state, and the EKF's
+        ``PreparedUpdate`` of ``assoc`` when the joint test already factorised it, else None).
 
         Individual compatibility is computed for all observation x feature pairs in one vectorised
         pass (closed-form 2x2 inverses); JCBB then only sees the observations and features that are
@@ -303,32 +304,48 @@ class FeatureSLAM:
             ok[ok] = ic_ok[np.flatnonzero(ok), ka[ok]]
             assoc = np.where(ok, ka, -1)
             may_be_new = (known_ids >= 0) & (ka < 0)
-            return assoc, may_be_new, pred
+            return assoc, may_be_new, pred, None
         may_be_new = (d2 > chi2_threshold(c.new_feature_confidence, 2)).all(axis=1)
         assoc = np.full(m, -1, dtype=np.intp)
         cand = np.flatnonzero(compatible.any(axis=0))
         if len(cand) == 0:
-            return assoc, may_be_new, pred
+            return assoc, may_be_new, pred, None
         rows = np.flatnonzero(compatible.any(axis=1))
         sub = compatible[rows][:, cand]
         if c.association == "nn":
             a = nearest_neighbour(d2[rows][:, cand], sub)
         else:
+            if len(rows) == len(cand) and (sub.sum(axis=0) == 1).all():
+                # One-to-one: JCBB's answer is the full hypothesis if all its prefixes pass the joint
+                # test (``jcbb``), and the update's own factorisation of its innovation covariance
+                # gives the prefix distances: test it with that, and keep the factorisation.
+                feats = cand[sub.argmax(axis=1)]
+                try:
+                    prepared = ekf.prepare_update(feats, z[rows], R, (zhat[feats], Hr[feats], Hf[feats]))
+                except np.linalg.LinAlgError:
+                    prepared = None
+                if prepared is not None and (prepared.prefix_d2 <= joint_gates(c.joint_confidence, len(rows))).all():
+                    assoc[rows] = feats
+                    return assoc, may_be_new, pred, prepared
             S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
             # Fewest candidates first: the tree narrows early, so the bound prunes more.
             n_allowed = sub.sum(axis=1)
             order = np.argsort(n_allowed, kind="stable")
             ro = rows[order]
-            res = jcbb(z[ro], zhat[cand], S_pred, R, sub[order], c.joint_confidence,
-                       c.jcbb_max_nodes, d2[ro][:, cand])
-            chosen = res.assoc
+            zo, so, ic = z[ro], sub[order], d2[ro][:, cand]
+            # Most scans are settled by scoring a few whole hypotheses; the tree search gets the rest.
+            few = jcbb_few_nulls(zo, zhat[cand], S_pred, R, so, c.joint_confidence, ic)
+            if few is None:
+                chosen, scores = jcbb(zo, zhat[cand], S_pred, R, so, c.joint_confidence, c.jcbb_max_nodes, ic).assoc, None
+            else:
+                chosen, scores = few[0].assoc, few[1]
             if c.ambiguity_margin is not None and n_allowed.max() > 1:
-                chosen = drop_ambiguous(z[ro], zhat[cand], S_pred, R, sub[order], chosen, c.ambiguity_margin)
+                chosen = drop_ambiguous(zo, zhat[cand], S_pred, R, so, chosen, c.ambiguity_margin, scores)
             a = np.full(len(rows), -1, dtype=np.intp)
             a[order] = chosen
         paired = a >= 0
         assoc[rows[paired]] = cand[a[paired]]
-        return assoc, may_be_new, pred
+        return assoc, may_be_new, pred, None
 
     def _marginal_pred_covs(self, Hf):
         """Marginal H P H^T of each feature's predicted observation, O(n), as its three distinct
@@ -445,10 +462,10 @@ class FeatureSLAM:
         self.detector.reset()
         # The proof may have used earlier scans; the update uses this scan only, associated afresh
         # at the relocated pose (so no observation is used twice).
-        assoc, _, pred = self._associate(z, attrs, R, known_ids)
+        assoc, _, pred, prepared = self._associate(z, attrs, R, known_ids)
         paired = assoc >= 0
         idx = assoc[paired]
-        nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]))
+        nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
         self._after_update(assoc, z, attrs)
         return self._report(assoc, np.zeros(m, bool), relocalized=moved, nis=nis)
 
@@ -479,14 +496,15 @@ class FeatureSLAM:
         remap[~keep] = -1
         return removed, remap
 
-    def _finish(self, z, attrs, R, assoc, may_be_new, known_ids, pred=None) -> StepReport:
-        """``pred``: (zhat, Hr, Hf) of every mapped feature at the current state, from ``_associate``."""
+    def _finish(self, z, attrs, R, assoc, may_be_new, known_ids, pred=None, prepared=None) -> StepReport:
+        """``pred``: (zhat, Hr, Hf) of every mapped feature at the current state, from ``_associate``;
+        ``prepared``: its factorised update of ``assoc``, if it made one."""
         c = self.config
         m = len(z)
         paired = assoc >= 0
         idx = assoc[paired]
         nis = self.ekf.update(idx, z[paired], R,
-                              None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]))
+                              None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
 
