@@ -111,3 +111,29 @@ def test_office_tour_with_a_memory_limit_keeps_mapping_and_never_relocates():
     assert (slam.handles >= first_late_handle).sum() >= 20
     assert info["pose_error"] < 0.2
     env.close()
+
+
+@pytest.mark.parametrize("archive,outcome", [(1000, "relocated"), (0, "wrong")])
+def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(monkeypatch, archive, outcome):
+    """Fig. 4's failure with a memory limit of 80, and its fix. The corridor's east and west legs
+    carry the same corners; after the office tour the memory has forgotten the leg the robot is set
+    down in (seed 10, first kidnap). Against the live map alone the other leg is the only match and
+    relocation lands 10 m off; with the archive of forgotten features both legs are candidates, and
+    the robot is placed in the right one."""
+    import dataclasses
+
+    from agents import relocation_trials
+    from slam_gym.slam import feature_slam
+
+    init = feature_slam.FeatureSLAM.__init__
+
+    def patched(self, config=None, rng=None):
+        init(self, dataclasses.replace(config or feature_slam.FeatureSLAMConfig(), relocation_archive=archive), rng)
+
+    monkeypatch.setattr(feature_slam.FeatureSLAM, "__init__", patched)
+    (row,) = relocation_trials.run_episode(10, memory_limit=80, n_kidnaps=1, route="tour")
+    assert row["outcome"] == outcome
+    if outcome == "relocated":
+        assert np.hypot(row["error_x"], row["error_y"]) < 0.3
+    else:
+        assert np.hypot(row["error_x"], row["error_y"]) > 5.0

@@ -113,6 +113,16 @@ def test_memory_cap_holds_on_long_runs(limit, p):
         assert slam.memory.has_freshness.mean() < 1.0  # some permanent features stay
 
 
+def _drive_loop(w, slam, pose, steps, known):
+    """The synthetic world's loop, one ``slam.step`` report per step."""
+    for _ in range(steps):
+        u_true = w.loop_increment()
+        u, Q = w.odometry(u_true)
+        pose = w.move(pose, u_true)
+        z, a, ids = w.scan(pose)
+        yield slam.step(u, Q, z, a, w.R, known_ids=ids if known else None)
+
+
 def test_forgetting_marginalises_exactly():
     """Every removal leaves exactly the marginal: the kept entries of x and the kept sub-block of P."""
     rng = np.random.default_rng(32)
@@ -138,12 +148,7 @@ def test_forgetting_marginalises_exactly():
 
     ekf.remove_features = spy
     n_forgotten = 0
-    for t in range(1, 401):
-        u_true = w.loop_increment()
-        u, Q = w.odometry(u_true)
-        pose = w.move(pose, u_true)
-        z, a, ids = w.scan(pose)
-        rep = slam.step(u, Q, z, a, w.R, known_ids=ids)
+    for rep in _drive_loop(w, slam, pose, 400, known=True):
         n_forgotten += rep.n_forgotten
         assert len(slam.true_ids) == rep.n_features == len(slam.memory) == len(slam.bars)
     assert sum(checks) == n_forgotten > 0
@@ -174,3 +179,50 @@ def test_map_and_pose_stay_consistent_with_forgetting():
     lo, hi = chi2.ppf(0.025, 3 * runs) / runs, chi2.ppf(0.975, 3 * runs) / runs
     assert np.mean((anees >= lo) & (anees <= hi)) >= 0.85
     assert np.mean(feat) <= chi2.ppf(0.99, 2 * runs) / runs
+
+
+def test_forgotten_features_are_archived_for_relocation_only():
+    """Forgotten features leave the state but their last estimates are kept (newest first out of a
+    capped archive); the relocation index holds the live map with its joint covariance, then the
+    archived features that no live feature stands on, each with its own covariance, uncorrelated."""
+    rng = np.random.default_rng(32)
+    w = SynthWorld(rng, n_features=80, clutter_rate=0.0)
+    cfg = FeatureSLAMConfig(max_range=w.max_range, memory_limit=25, freshness_tau=30.0, freshness_threshold=0.4,
+                            relocation_archive=40)
+    slam = FeatureSLAM(cfg, np.random.default_rng(33))
+    pose = w.start_pose()
+    slam.reset(pose)
+    ekf = slam.ekf
+    last = {}
+    orig = ekf.remove_features
+
+    def spy(idx):
+        last["means"] = ekf.feature_means[np.asarray(idx)].copy()
+        orig(idx)
+
+    ekf.remove_features = spy
+    n_forgotten = 0
+    for rep in _drive_loop(w, slam, pose, 400, known=False):
+        n_forgotten += rep.n_forgotten
+        if rep.n_forgotten:
+            # the archive ends with exactly what was just forgotten
+            np.testing.assert_array_equal(slam._archive[0][-rep.n_forgotten:], last["means"][-rep.n_forgotten:])
+    means, covs, bars = slam._archive
+    assert n_forgotten > 40 and len(means) == len(covs) == len(bars) == 40
+    assert np.all(np.linalg.eigvalsh(covs) > 0)
+    index = slam._relocation_index()
+    n = slam.n_features
+    np.testing.assert_array_equal(index.means[:n], ekf.feature_means)
+    np.testing.assert_array_equal(index.P_ff[:2 * n, :2 * n], ekf.P[3:, 3:])
+    extra = index.means[n:]
+    d = np.min(np.linalg.norm(extra[:, None] - ekf.feature_means[None], axis=2), axis=1)
+    assert len(extra) > 0 and np.all(d > cfg.relocation_merge_radius)
+    assert not index.P_ff[:2 * n, 2 * n:].any()
+    g = len(extra)
+    off = index.P_ff[2 * n:, 2 * n:].reshape(g, 2, g, 2).copy()
+    off[np.arange(g), :, np.arange(g), :] = 0.0
+    assert not off.any()
+    # Without an archive the index is the live map.
+    slam.config = FeatureSLAMConfig(**{**cfg.__dict__, "relocation_archive": 0})
+    slam._archive = (means[:0], covs[:0], bars[:0])
+    assert len(slam._relocation_index()) == n

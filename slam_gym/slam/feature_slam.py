@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..validation import choice, flag, integer, number, optional_integer
 from .association import (chi2_threshold, drop_ambiguous, jcbb, jcbb_few_nulls, joint_gates,
@@ -38,6 +39,7 @@ from .bars import BarMap
 from .ekf import FeatureEKF
 from .geometry import observe_points, wrap_angle, wrap_half
 from .memory import FeatureMemory
+from .slip import SlipMonitor
 from .relocation import (KidnapDetector, MapIndex, RelocationParams, SensorModel, relocate,
                          relocate_known)
 
@@ -103,6 +105,15 @@ class FeatureSLAMConfig:
     # coincidental match in a large map far less likely.
     relocation_scans: int = 5
     relocation_merge_radius: float = 0.15  # m: points of different scans closer than this are one feature
+    # Forgotten features kept (positions, marginal covariances, bars; not in the filter's state) for
+    # relocation only: without them a place whose features were forgotten can only be matched to a
+    # look-alike place still in the map. None or 0: relocate against the live map alone.
+    relocation_archive: int | None = 1000
+    # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
+    # been taking back; the motion noise grows with it. None: trust the encoders as they are.
+    slip_gain: float | None = 2.0  # along-track noise SD = slip_gain * share * travel
+    slip_smoothing: float = 0.5  # weight of the newest step in the running share
+    slip_min_travel: float = 0.005  # m: shorter steps say too little about slip to be counted
 
     def __post_init__(self):
         choice("association", self.association, ASSOCIATIONS)
@@ -142,6 +153,12 @@ class FeatureSLAMConfig:
         integer("relocation_ambiguity_margin", self.relocation_ambiguity_margin, 0)
         integer("relocation_scans", self.relocation_scans, 1)
         number("relocation_merge_radius", self.relocation_merge_radius, 0.0)
+        if self.relocation_archive is not None:
+            integer("relocation_archive", self.relocation_archive, 0)
+        if self.slip_gain is not None:
+            number("slip_gain", self.slip_gain, 0.0, low_open=True)
+        number("slip_smoothing", self.slip_smoothing, 0.0, 1.0, low_open=True)
+        number("slip_min_travel", self.slip_min_travel, 0.0, low_open=True)
         object.__setattr__(self, "relocation_pose_std",
                            _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
 
@@ -222,6 +239,10 @@ class FeatureSLAM:
         self._lost_since = 0
         self._index: MapIndex | None = None
         self._scans: list = []  # scans held back while suspicious or lost, for multi-scan relocation
+        # Archive of forgotten features: means (g, 2), covs (g, 2, 2), bars (g, 4) angle, var, length, var.
+        self._archive = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 4)))
+        self.slip = None if c.slip_gain is None else SlipMonitor(c.slip_gain, c.slip_smoothing, c.slip_min_travel)
+        self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
 
     @property
@@ -232,7 +253,12 @@ class FeatureSLAM:
     def step(self, u, Q, z, attrs, R, known_ids=None) -> StepReport:
         c = self.config
         self.t += 1
-        self.ekf.predict(u, Q)
+        if self.slip is not None:
+            prior = self.ekf.x[:3].copy()
+            self.ekf.predict(u, self.slip.inflate(np.asarray(u, float).reshape(3), Q))
+            self._motion = (prior, self.ekf.x[:3].copy())
+        else:
+            self.ekf.predict(u, Q)
         z = np.asarray(z, float).reshape(-1, 2)
         attrs = np.asarray(attrs, float).reshape(-1, 2)
         R = np.asarray(R, float).reshape(2, 2)
@@ -430,8 +456,7 @@ class FeatureSLAM:
         if not self.config.relocation or self.n_features < 2 or m == 0:
             return self._report(none, np.zeros(m, bool), lost=True)
         if self._index is None:
-            self._index = MapIndex(self.ekf.feature_means, self.ekf.P[3:, 3:], self.bars.angle,
-                                   self.bars.angle_var, self.bars.length, self.bars.length_var)
+            self._index = self._relocation_index()
         if self.config.association == "known":
             res = relocate_known(z, known_association(known_ids, self.true_ids), self._index, self.reloc_params)
         else:
@@ -456,6 +481,8 @@ class FeatureSLAM:
         moved = not (consistent and brief)
         if moved:
             self.ekf.reset_pose(res.pose, res.pose_cov)
+            if self.slip is not None:
+                self.slip.reset()
         self.lost = False
         self._index = None
         self._scans = []
@@ -468,6 +495,46 @@ class FeatureSLAM:
         nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
         self._after_update(assoc, z, attrs)
         return self._report(assoc, np.zeros(m, bool), relocalized=moved, nis=nis)
+
+    def _archive_features(self, idx) -> None:
+        """Keep the last estimates of features about to be forgotten (newest ``relocation_archive``)."""
+        keep = self.config.relocation_archive
+        if not keep:
+            return
+        idx = np.asarray(idx, dtype=np.intp)
+        b = self.bars
+        bars = np.stack([b.angle[idx], b.angle_var[idx], b.length[idx], b.length_var[idx]], axis=1)
+        means, covs, old_bars = self._archive
+        self._archive = (np.concatenate([means, self.ekf.feature_means[idx]])[-keep:],
+                         np.concatenate([covs, self.ekf.feature_covs(idx)])[-keep:],
+                         np.concatenate([old_bars, bars])[-keep:])
+
+    def _relocation_index(self) -> MapIndex:
+        """The map relocation searches: the filter's features with their joint covariance, then the
+        archived forgotten features not within ``relocation_merge_radius`` of a live one, each with
+        its own marginal covariance and no correlation (they left the state).
+
+        Relocation is then judged against every place the robot has mapped. A look-alike place that
+        was forgotten makes the proof ambiguous (the search goes on, on later scans) instead of
+        letting the one still in memory win; a place found only among the archived features gives
+        its pose, and the new features start there, in the map's frame."""
+        ekf, b = self.ekf, self.bars
+        means, covs, bars = self._archive
+        if self.config.association != "known" and len(means) and ekf.n_features:
+            d, _ = cKDTree(ekf.feature_means).query(means, k=1)
+            far = d > self.config.relocation_merge_radius
+            means, covs, bars = means[far], covs[far], bars[far]
+        elif self.config.association == "known":
+            means = means[:0]
+        n, g = ekf.n_features, len(means)
+        P = np.zeros((2 * (n + g), 2 * (n + g)))
+        P[:2 * n, :2 * n] = ekf.P[3:, 3:]
+        if g:
+            P4 = P[2 * n:, 2 * n:].reshape(g, 2, g, 2)
+            P4[np.arange(g), :, np.arange(g), :] = covs
+        return MapIndex(np.concatenate([ekf.feature_means, means]), P,
+                        np.concatenate([b.angle, bars[:, 0]]), np.concatenate([b.angle_var, bars[:, 1]]),
+                        np.concatenate([b.length, bars[:, 2]]), np.concatenate([b.length_var, bars[:, 3]]))
 
     # ------------------------------------------------------------------ map maintenance
     def _after_update(self, assoc, z, attrs):
@@ -507,6 +574,8 @@ class FeatureSLAM:
                               None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
+        if n_paired and self.slip is not None and self._motion is not None:
+            self.slip.observe(*self._motion, self.ekf.x)
 
         # Clutter that became a feature is never seen again: drop unconfirmed features that were in
         # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.
@@ -531,6 +600,7 @@ class FeatureSLAM:
         if len(new_obs):
             forget, n_admit = self.memory.admit(len(new_obs), self.t, protect=assoc[assoc >= 0])
             if len(forget):
+                self._archive_features(forget)
                 forgotten, remap = self._remove(forget)
                 assoc = np.where(assoc >= 0, remap[np.maximum(assoc, 0)], -1)
             new_obs = new_obs[:n_admit]
