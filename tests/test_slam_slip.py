@@ -1,7 +1,7 @@
 """Wheel slip: the slip monitor's running share and noise, and the Scout pushing a wall.
 
 Without it the encoders' full count drives the filter off its map while the Scout presses against
-a wall (over 2 m within 300 steps here); with it the error stays under 0.3 m.
+a wall (over 2 m within 300 steps here); with it the error stays under half a metre (0.29 m).
 """
 
 from __future__ import annotations
@@ -17,35 +17,48 @@ from slam_gym.slam import feature_slam
 from slam_gym.slam.slip import SlipMonitor
 
 
-def test_share_tends_to_the_slipped_fraction_and_ignores_short_steps():
-    mon = SlipMonitor(gain=2.0, smoothing=0.5, min_travel=0.005)
-    prior, w = np.array([1.0, 2.0, 0.3]), np.array([0.02, 0.01])
-    for _ in range(20):  # the updates take back 70% of each step's travel
-        predicted = prior + [*w, 0.0]
-        mon.observe(prior, predicted, predicted - [*(0.7 * w), 0.0])
-    assert mon.share == pytest.approx(0.7, abs=1e-4)
-    mon.observe(prior, prior + [0.001, 0.0, 0.0], prior)  # 1 mm: all noise, not counted
-    assert mon.share == pytest.approx(0.7, abs=1e-4)
+def test_share_is_the_travel_weighted_fraction_the_scans_take_back():
+    mon = SlipMonitor(gain=3.0, smoothing=0.3, min_travel=0.002, dead_zone=0.4)
+    prior = np.array([1.0, 2.0, 0.3])
+    for k in range(40):  # the scans say 70% of each step's travel did not happen, at varying speeds
+        w = np.array([0.02, 0.01]) * (1 + k % 3)
+        mon.observe(prior, prior + [*w, 0.0], -0.7 * w)
+    assert mon.share == pytest.approx(0.7, abs=1e-6)
+    mon.observe(prior, prior + [0.001, 0.0, 0.0], [5.0, 0.0])  # 1 mm: all noise, not counted
+    assert mon.share == pytest.approx(0.7, abs=1e-6)
     mon.reset()
     assert mon.share == 0.0
 
 
-def test_noise_is_added_along_and_a_quarter_across_the_travel():
-    mon = SlipMonitor(gain=2.0, smoothing=0.5, min_travel=0.005)
+def test_noise_is_added_above_the_dead_zone_along_and_a_quarter_across_the_travel():
+    mon = SlipMonitor(gain=3.0, smoothing=1.0, min_travel=0.002, dead_zone=0.4)
     Q = np.diag([1e-6, 2e-6, 3e-6])
     u = np.array([0.03, 0.04, 0.1])  # 5 cm, direction (0.6, 0.8) in the robot frame
-    assert mon.inflate(u, Q) is Q  # share 0: the encoders as they are
-    mon.share = 0.5
+    assert mon.inflate(u, Q) is Q  # no evidence yet: the encoders as they are
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.03, 0.0])  # share 0.3, inside the dead zone
+    assert mon.share == pytest.approx(0.3) and mon.inflate(u, Q) is Q
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0])  # share 0.9
     Qs = mon.inflate(u, Q)
-    var = (2.0 * 0.5 * 0.05) ** 2
+    var = (3.0 * (0.9 - 0.4) * 0.05) ** 2
     along, across = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
     extra = Qs[:2, :2] - Q[:2, :2]
     assert along @ extra @ along == pytest.approx(var)
     assert across @ extra @ across == pytest.approx(0.25 * var)
     assert Qs[2, 2] == Q[2, 2] and np.array_equal(Qs[:2, 2], Q[:2, 2])
     assert np.array_equal(Q, np.diag([1e-6, 2e-6, 3e-6]))  # not modified in place
-    mon.share = -0.3  # the updates pushed forward: no extra noise
-    assert mon.inflate(u, Q) is Q
+
+
+def test_pose_offset_is_the_pose_error_the_observations_imply():
+    from slam_gym.slam.ekf import FeatureEKF
+
+    rng = np.random.default_rng(2)
+    ekf = FeatureEKF(np.array([1.0, 1.0, 0.2]), np.diag([1e-4, 1e-4, 1e-5]))
+    ekf.add_features(np.column_stack([rng.uniform(1, 4, 8), rng.uniform(-3, 3, 8)]), np.diag([1e-8, 1e-8]))
+    true_pose = ekf.x[:3] + [-0.03, 0.02, 0.0]  # the robot is 3 cm behind and 2 cm left of the estimate
+    d = ekf.feature_means - true_pose[:2]
+    z = np.column_stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) - true_pose[2]])
+    offset = ekf.prepare_update(np.arange(8), z, np.diag([1e-8, 1e-8])).pose_offset
+    np.testing.assert_allclose(offset, [-0.03, 0.02, 0.0], atol=2e-3)
 
 
 def _push_against_a_wall(monkeypatch, slip_gain):
@@ -72,7 +85,7 @@ def _push_against_a_wall(monkeypatch, slip_gain):
 
 
 def test_pushing_a_wall_keeps_the_pose_on_the_map(monkeypatch):
-    worst, collided, lost, relocated = _push_against_a_wall(monkeypatch, slip_gain=2.0)
+    worst, collided, lost, relocated = _push_against_a_wall(monkeypatch, slip_gain=3.0)
     assert collided > 200  # it really pressed against the wall
     # Where the slide ends in a corner the slipped share jumps and the filter doubts itself for a
     # few scans; its relocation lands where it already was (a false alarm, not reported).

@@ -90,6 +90,14 @@ class PreparedUpdate:
     v: np.ndarray  # (2k,) whitened innovation L^-1 nu
 
     @property
+    def pose_offset(self) -> np.ndarray:
+        """(3,) the pose error the observations alone imply: the weighted least-squares pose offset
+        delta with H_pose delta ~ nu under S (what the scan says, before the gain weighs it against
+        the prediction)."""
+        A = self.Linv @ self.Hs[:, :3]
+        return np.linalg.lstsq(A, self.v, rcond=None)[0]
+
+    @property
     def prefix_d2(self) -> np.ndarray:
         """(k,) joint Mahalanobis distance of the first 1, 2, ..., k observations."""
         v2 = self.v * self.v

@@ -107,13 +107,16 @@ class FeatureSLAMConfig:
     relocation_merge_radius: float = 0.15  # m: points of different scans closer than this are one feature
     # Forgotten features kept (positions, marginal covariances, bars; not in the filter's state) for
     # relocation only: without them a place whose features were forgotten can only be matched to a
-    # look-alike place still in the map. None or 0: relocate against the live map alone.
+    # look-alike place still in the map; with them that match is refused. None or 0: the live map alone.
     relocation_archive: int | None = 1000
     # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
     # been taking back; the motion noise grows with it. None: trust the encoders as they are.
-    slip_gain: float | None = 2.0  # along-track noise SD = slip_gain * share * travel
-    slip_smoothing: float = 0.5  # weight of the newest step in the running share
-    slip_min_travel: float = 0.005  # m: shorter steps say too little about slip to be counted
+    slip_gain: float | None = 3.0  # along-track noise SD = slip_gain * (share - dead zone) * travel
+    slip_smoothing: float = 0.3  # weight of the newest step in the running sums
+    slip_min_travel: float = 0.002  # m: shorter steps say too little about slip to be counted
+    # Share below which the encoders are trusted as they are: on the office tour (no contact) the
+    # share stays under 0.3 in 99% of steps (max 0.53); pushing a wall it goes to 1.
+    slip_dead_zone: float = 0.4
 
     def __post_init__(self):
         choice("association", self.association, ASSOCIATIONS)
@@ -159,6 +162,7 @@ class FeatureSLAMConfig:
             number("slip_gain", self.slip_gain, 0.0, low_open=True)
         number("slip_smoothing", self.slip_smoothing, 0.0, 1.0, low_open=True)
         number("slip_min_travel", self.slip_min_travel, 0.0, low_open=True)
+        number("slip_dead_zone", self.slip_dead_zone, 0.0, 1.0, high_open=True)
         object.__setattr__(self, "relocation_pose_std",
                            _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
 
@@ -241,7 +245,8 @@ class FeatureSLAM:
         self._scans: list = []  # scans held back while suspicious or lost, for multi-scan relocation
         # Archive of forgotten features: means (g, 2), covs (g, 2, 2), bars (g, 4) angle, var, length, var.
         self._archive = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 4)))
-        self.slip = None if c.slip_gain is None else SlipMonitor(c.slip_gain, c.slip_smoothing, c.slip_min_travel)
+        self.slip = None if c.slip_gain is None else SlipMonitor(c.slip_gain, c.slip_smoothing, c.slip_min_travel,
+                                                                   c.slip_dead_zone)
         self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
 
@@ -463,7 +468,7 @@ class FeatureSLAM:
             self._buffer_scan(z, attrs)
             z_acc, a_acc = self._accumulated_scan()
             res = relocate(z_acc, a_acc, R, self._index, self.sensor, self.reloc_params, self.rng)
-        if not res.success:
+        if not res.success or self._mostly_archived(res.assoc):
             return self._report(none, np.zeros(m, bool), lost=True)
         # A proof found within a few scans of losing track that lands where the filter already
         # believed it was (within both uncertainties) was a false alarm, e.g. a map thinned by
@@ -509,15 +514,24 @@ class FeatureSLAM:
                          np.concatenate([covs, self.ekf.feature_covs(idx)])[-keep:],
                          np.concatenate([old_bars, bars])[-keep:])
 
+    def _mostly_archived(self, assoc) -> bool:
+        """Whether a relocation proof rests more on archived (forgotten) features than on live ones.
+        Such a place is refused and the search goes on: the archive only stops a look-alike from
+        winning. (Accepting them was tried: on a thin map, limit 40, stale archived estimates gave a
+        kidnap-free tour a relocation 12 m off.)"""
+        n = self.ekf.n_features
+        paired = np.asarray(assoc)[np.asarray(assoc) >= 0]
+        return bool(len(paired)) and int((paired >= n).sum()) * 2 > len(paired)
+
     def _relocation_index(self) -> MapIndex:
         """The map relocation searches: the filter's features with their joint covariance, then the
         archived forgotten features not within ``relocation_merge_radius`` of a live one, each with
         its own marginal covariance and no correlation (they left the state).
 
-        Relocation is then judged against every place the robot has mapped. A look-alike place that
-        was forgotten makes the proof ambiguous (the search goes on, on later scans) instead of
-        letting the one still in memory win; a place found only among the archived features gives
-        its pose, and the new features start there, in the map's frame."""
+        Relocation is then judged against every place the robot has mapped: a look-alike place that
+        was forgotten makes the proof ambiguous, or wins it and is refused (``_mostly_archived``),
+        instead of letting the one still in memory win. Either way the search goes on, on later
+        scans, until the robot sees a place that is still in its map."""
         ekf, b = self.ekf, self.bars
         means, covs, bars = self._archive
         if self.config.association != "known" and len(means) and ekf.n_features:
@@ -570,12 +584,14 @@ class FeatureSLAM:
         m = len(z)
         paired = assoc >= 0
         idx = assoc[paired]
-        nis = self.ekf.update(idx, z[paired], R,
-                              None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
+        if prepared is None and len(idx):
+            prepared = self.ekf.prepare_update(idx, z[paired], R,
+                                               None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]))
+        nis = self.ekf.update(idx, z[paired], R, prepared=prepared)
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
-        if n_paired and self.slip is not None and self._motion is not None:
-            self.slip.observe(*self._motion, self.ekf.x)
+        if n_paired >= 2 and self.slip is not None and self._motion is not None:
+            self.slip.observe(*self._motion, prepared.pose_offset)
 
         # Clutter that became a feature is never seen again: drop unconfirmed features that were in
         # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.
