@@ -1,7 +1,8 @@
 """Wheel slip: the slip monitor's running share and noise, and the Scout pushing a wall.
 
 Without it the encoders' full count drives the filter off its map while the Scout presses against
-a wall (over 2 m within 300 steps here); with it the error stays under half a metre (0.29 m).
+a wall (4.5 m within 300 steps here); with it the error stays under a metre (0.83 m), and the
+monitor stays silent on the office tours (their maps are those without it).
 """
 
 from __future__ import annotations
@@ -17,35 +18,52 @@ from slam_gym.slam import feature_slam
 from slam_gym.slam.slip import SlipMonitor
 
 
-def test_share_is_the_travel_weighted_fraction_the_scans_take_back():
-    mon = SlipMonitor(gain=3.0, smoothing=0.3, min_travel=0.002, dead_zone=0.4)
-    prior = np.array([1.0, 2.0, 0.3])
-    for k in range(40):  # the scans say 70% of each step's travel did not happen, at varying speeds
+def test_share_is_the_weighted_fit_of_what_the_scans_take_back_with_its_standard_error():
+    mon = SlipMonitor(gain=3.0, smoothing=0.3, min_travel=0.002, dead_zone=0.2)
+    prior, cov = np.array([1.0, 2.0, 0.3]), np.diag([1e-4, 1e-4, 1e-5])
+    assert mon.share == 0.0 and mon.share_se == np.inf and mon.excess() == 0.0
+    for k in range(60):  # the scans say 70% of each step's travel did not happen, at varying speeds
         w = np.array([0.02, 0.01]) * (1 + k % 3)
-        mon.observe(prior, prior + [*w, 0.0], -0.7 * w)
-    assert mon.share == pytest.approx(0.7, abs=1e-6)
-    mon.observe(prior, prior + [0.001, 0.0, 0.0], [5.0, 0.0])  # 1 mm: all noise, not counted
-    assert mon.share == pytest.approx(0.7, abs=1e-6)
+        mon.observe(prior, prior + [*w, 0.0], -0.7 * w, cov)
+    assert mon.share == pytest.approx(0.7, abs=1e-9)
+    # Standard error of the fading-weight fit: sqrt(sum a^2 d^2 / s^2) / sum a d^2 / s^2, about
+    # sqrt(a / (2 - a)) s / d here (d 2.2-6.7 cm, s 1 cm): about 0.09.
+    assert 0.05 < mon.share_se < 0.2
+    assert mon.excess() == pytest.approx(0.7 - 0.2 - 2 * mon.share_se)
+    mon.observe(prior, prior + [0.001, 0.0, 0.0], [5.0, 0.0], cov)  # 1 mm: all noise, not counted
+    assert mon.share == pytest.approx(0.7, abs=1e-9)
+    # A precise scan outweighs an imprecise one: the share follows the precise one.
+    mon.reset()
+    w = np.array([0.03, 0.0])
+    mon.observe(prior, prior + [*w, 0.0], -1.0 * w, np.diag([1e-6, 1e-6, 1e-6]))
+    mon.observe(prior, prior + [*w, 0.0], 0.0 * w, np.diag([1e-2, 1e-2, 1e-2]))
+    assert mon.share > 0.9
     mon.reset()
     assert mon.share == 0.0
 
 
-def test_noise_is_added_above_the_dead_zone_along_and_a_quarter_across_the_travel():
-    mon = SlipMonitor(gain=3.0, smoothing=1.0, min_travel=0.002, dead_zone=0.4)
+def test_noise_is_added_beyond_the_dead_zone_along_and_a_quarter_across_the_travel():
+    mon = SlipMonitor(gain=3.0, smoothing=1.0, min_travel=0.002, dead_zone=0.2)
     Q = np.diag([1e-6, 2e-6, 3e-6])
     u = np.array([0.03, 0.04, 0.1])  # 5 cm, direction (0.6, 0.8) in the robot frame
     assert mon.inflate(u, Q) is Q  # no evidence yet: the encoders as they are
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.03, 0.0])  # share 0.3, inside the dead zone
-    assert mon.share == pytest.approx(0.3) and mon.inflate(u, Q) is Q
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0])  # share 0.9
+    precise = np.diag([1e-8, 1e-8, 1e-8])  # s = 0.1 mm: the standard error is negligible
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.015, 0.0], precise)  # share 0.15, inside the dead zone
+    assert mon.share == pytest.approx(0.15) and mon.inflate(u, Q) is Q
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], precise)  # share 0.9
     Qs = mon.inflate(u, Q)
-    var = (3.0 * (0.9 - 0.4) * 0.05) ** 2
+    var = (3.0 * mon.excess() * 0.05) ** 2
+    assert mon.excess() == pytest.approx(0.9 - 0.2, abs=0.01)
     along, across = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
     extra = Qs[:2, :2] - Q[:2, :2]
     assert along @ extra @ along == pytest.approx(var)
     assert across @ extra @ across == pytest.approx(0.25 * var)
     assert Qs[2, 2] == Q[2, 2] and np.array_equal(Qs[:2, 2], Q[:2, 2])
     assert np.array_equal(Q, np.diag([1e-6, 2e-6, 3e-6]))  # not modified in place
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], np.diag([1.0, 1.0, 1.0]))  # 1 m SD: no evidence
+    mon.reset()
+    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], np.diag([1e-2, 1e-2, 1e-2]))  # 10 cm SD
+    assert mon.share == pytest.approx(0.9) and mon.excess() == 0.0  # not significant: no extra noise
 
 
 def test_pose_offset_is_the_pose_error_the_observations_imply():
@@ -57,8 +75,11 @@ def test_pose_offset_is_the_pose_error_the_observations_imply():
     true_pose = ekf.x[:3] + [-0.03, 0.02, 0.0]  # the robot is 3 cm behind and 2 cm left of the estimate
     d = ekf.feature_means - true_pose[:2]
     z = np.column_stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) - true_pose[2]])
-    offset = ekf.prepare_update(np.arange(8), z, np.diag([1e-8, 1e-8])).pose_offset
+    offset, cov = ekf.prepare_update(np.arange(8), z, np.diag([1e-8, 1e-8])).pose_offset()
     np.testing.assert_allclose(offset, [-0.03, 0.02, 0.0], atol=2e-3)
+    assert np.all(np.linalg.eigvalsh(cov) > 0) and np.sqrt(cov[0, 0]) < 0.02
+    one = ekf.prepare_update(np.arange(1), z[:1], np.diag([1e-8, 1e-8]))
+    assert one.pose_offset() is None  # one observation cannot fix a pose
 
 
 def _push_against_a_wall(monkeypatch, slip_gain):
@@ -73,13 +94,14 @@ def _push_against_a_wall(monkeypatch, slip_gain):
     slam = env.unwrapped._estimator._slam
     for _ in range(60):  # along the corridor
         obs, _, _, _, info = env.step(np.array([0.6, 0.6]))
-    errors, collided, lost, relocated = [], 0, 0, 0
+    errors, collided, lost, relocated = [], 0, 0, []
     for i in range(300):  # turn to the wall, then full speed into it (sliding, then stuck in a corner)
         obs, _, _, _, info = env.step(np.array([-0.6, 0.6]) if i <= 12 else np.array([1.0, 1.0]))
         errors.append(info["pose_error"])
         collided += info["collision"]
         lost += slam.lost
-        relocated += info["relocalized"]
+        if info["relocalized"]:
+            relocated.append(info["pose_error"])
     env.close()
     return max(errors), collided, lost, relocated
 
@@ -87,9 +109,10 @@ def _push_against_a_wall(monkeypatch, slip_gain):
 def test_pushing_a_wall_keeps_the_pose_on_the_map(monkeypatch):
     worst, collided, lost, relocated = _push_against_a_wall(monkeypatch, slip_gain=3.0)
     assert collided > 200  # it really pressed against the wall
-    # Where the slide ends in a corner the slipped share jumps and the filter doubts itself for a
-    # few scans; its relocation lands where it already was (a false alarm, not reported).
-    assert worst < 0.5 and lost <= 5 and relocated == 0
+    # Where the slide ends in a corner the filter has fallen behind and loses track for a few
+    # scans; if its relocation moves it, it moves it onto the true pose.
+    assert worst < 1.0 and lost <= 10
+    assert all(error < 0.2 for error in relocated)
 
 
 def test_without_the_slip_monitor_the_filter_drives_off_its_map(monkeypatch):

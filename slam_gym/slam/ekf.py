@@ -89,13 +89,20 @@ class PreparedUpdate:
     W: np.ndarray  # (N, 2k) P H^T L^-T
     v: np.ndarray  # (2k,) whitened innovation L^-1 nu
 
-    @property
-    def pose_offset(self) -> np.ndarray:
-        """(3,) the pose error the observations alone imply: the weighted least-squares pose offset
-        delta with H_pose delta ~ nu under S (what the scan says, before the gain weighs it against
-        the prediction)."""
+    def pose_offset(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The pose error the observations alone imply and its covariance: the weighted least-squares
+        offset delta (3,) with H_pose delta ~ nu under S (what the scan says, before the gain weighs it
+        against the prediction), and (H_pose^T S^-1 H_pose)^-1 (3, 3). None if the scan does not
+        determine the pose (fewer than two observations, or a degenerate geometry)."""
         A = self.Linv @ self.Hs[:, :3]
-        return np.linalg.lstsq(A, self.v, rcond=None)[0]
+        if len(A) < 4:
+            return None
+        info = A.T @ A
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            return None
+        return cov @ (A.T @ self.v), cov
 
     @property
     def prefix_d2(self) -> np.ndarray:

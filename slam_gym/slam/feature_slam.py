@@ -111,12 +111,10 @@ class FeatureSLAMConfig:
     relocation_archive: int | None = 1000
     # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
     # been taking back; the motion noise grows with it. None: trust the encoders as they are.
-    slip_gain: float | None = 3.0  # along-track noise SD = slip_gain * (share - dead zone) * travel
+    slip_gain: float | None = 3.0  # along-track noise SD = slip_gain * excess share * travel
     slip_smoothing: float = 0.3  # weight of the newest step in the running sums
     slip_min_travel: float = 0.002  # m: shorter steps say too little about slip to be counted
-    # Share below which the encoders are trusted as they are: on the office tour (no contact) the
-    # share stays under 0.3 in 99% of steps (max 0.53); pushing a wall it goes to 1.
-    slip_dead_zone: float = 0.4
+    slip_dead_zone: float = 0.2  # share (beyond two standard errors) below which the encoders are trusted
 
     def __post_init__(self):
         choice("association", self.association, ASSOCIATIONS)
@@ -591,7 +589,9 @@ class FeatureSLAM:
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
         if n_paired >= 2 and self.slip is not None and self._motion is not None:
-            self.slip.observe(*self._motion, prepared.pose_offset)
+            offset = prepared.pose_offset()
+            if offset is not None:
+                self.slip.observe(*self._motion, *offset)
 
         # Clutter that became a feature is never seen again: drop unconfirmed features that were in
         # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.

@@ -8,21 +8,25 @@ drive itself off its map. Neither paper models slip; this is the standard remedy
 driven process noise (adaptive Kalman filtering, Mehra 1972), on the one quantity slip changes.
 
 After each update that paired at least two observations, with w = x_pred - x_prior this step's
-odometric travel and delta the pose offset the scan alone implies (the weighted least-squares pose
-error behind the innovations, ``PreparedUpdate.pose_offset``; positions, world frame), the share of
-the travel that the scans say did not happen is the ratio of running sums
+odometric travel (length d, direction u) and delta the pose offset the scan alone implies (the
+weighted least-squares pose error behind the innovations, ``PreparedUpdate.pose_offset``; positions,
+world frame) with variance s^2 along u, each step is one observation y = -delta . u = r d + noise(s)
+of the share r of the travel that did not happen. r is their weighted least-squares fit with
+exponentially fading weights (``smoothing`` on the newest step),
 
-    r = E[-delta . w] / E[|w|^2]     (exponential averages, weight ``smoothing`` on the newest step),
+    r = sum_k a_k d_k y_k / s_k^2  /  sum_k a_k d_k^2 / s_k^2,
 
-a least-squares fit of delta = -r w that weighs each step by its travel (a short step's ratio is all
-noise; steps under ``min_travel`` are not counted). The scan's offset, not the update's correction,
+and its standard error follows from the same sums. The scan's offset, not the update's correction,
 is used: the correction is the offset times a gain that is small exactly when the odometry is
-trusted too much, so it would see a slip only once the filter had fallen far behind. Driving
-freely, r is noise around zero; slipping, it is at least the slipped share (more while the filter
-still lags behind). Above a dead zone (``dead_zone``, above the noise of r on the office tour) the
-next prediction adds (gain * (r - dead_zone) * d)^2 along the travel and a quarter of it across
-(sliding along a wall moves the body sideways too) to the increment covariance, d being the step's
-travel. A kidnap does not feed it: a suspicious scan is held back and makes no update.
+trusted too much, so it would see a slip only once the filter had fallen far behind. Steps shorter
+than ``min_travel`` are not counted.
+
+Driving freely r is noise around zero, large when few features are paired; slipping, r is at
+least the slipped share (more while the filter still lags behind). The excess of r over
+``dead_zone`` plus two standard errors (so that a noisy share from a thin map does not count) is
+the slip the next prediction expects: (gain * excess * d)^2 along the travel and a quarter of it
+across (sliding along a wall moves the body sideways too) are added to the increment covariance.
+A kidnap does not feed it: a suspicious scan is held back and makes no update.
 """
 
 from __future__ import annotations
@@ -41,20 +45,30 @@ class SlipMonitor:
         self.reset()
 
     def reset(self) -> None:
-        self._taken = 0.0  # running E[-c . w]
-        self._travel = 0.0  # running E[|w|^2]
+        self._dy = 0.0  # sum a_k d_k y_k / s_k^2
+        self._dd = 0.0  # sum a_k d_k^2 / s_k^2
+        self._dd2 = 0.0  # sum a_k^2 d_k^2 / s_k^2 (for the standard error)
 
     @property
     def share(self) -> float:
-        """The running share r of the travel the updates have taken back (0 before any evidence)."""
-        return self._taken / self._travel if self._travel > 0.0 else 0.0
+        """The fitted share r of the travel the scans say did not happen (0 before any evidence)."""
+        return self._dy / self._dd if self._dd > 0.0 else 0.0
+
+    @property
+    def share_se(self) -> float:
+        """Standard error of ``share`` (inf before any evidence)."""
+        return math.sqrt(self._dd2) / self._dd if self._dd > 0.0 else math.inf
+
+    def excess(self) -> float:
+        """How far the share exceeds the dead zone plus two standard errors (0 if not)."""
+        return max(0.0, self.share - self.dead_zone - 2.0 * self.share_se)
 
     def inflate(self, u, Q) -> np.ndarray:
         """The increment covariance ``Q`` (3x3, previous robot frame) of increment ``u`` with the
         expected slip added."""
         dx, dy = float(u[0]), float(u[1])
         d = math.hypot(dx, dy)
-        excess = self.share - self.dead_zone
+        excess = self.excess()
         if excess <= 0.0 or d < self.min_travel:
             return Q
         var = (self.gain * excess * d) ** 2
@@ -64,14 +78,19 @@ class SlipMonitor:
         Q[:2, :2] += 0.25 * var * np.array([[ay * ay, -ax * ay], [-ax * ay, ax * ax]])
         return Q
 
-    def observe(self, prior, predicted, offset) -> None:
-        """Pose before the prediction and after it, and the pose offset the scan implies
-        (``PreparedUpdate.pose_offset``; only x, y are used)."""
+    def observe(self, prior, predicted, offset, offset_cov) -> None:
+        """Pose before the prediction and after it, and the pose offset the scan implies with its
+        covariance (``PreparedUpdate.pose_offset``; only x, y are used)."""
         wx, wy = predicted[0] - prior[0], predicted[1] - prior[1]
-        d2 = wx * wx + wy * wy
-        if d2 < self.min_travel**2:
+        d = math.hypot(wx, wy)
+        if d < self.min_travel:
             return
-        taken = -(offset[0] * wx + offset[1] * wy)
+        ux, uy = wx / d, wy / d
+        s2 = ux * ux * offset_cov[0, 0] + 2.0 * ux * uy * offset_cov[0, 1] + uy * uy * offset_cov[1, 1]
+        if not s2 > 0.0:
+            return
+        y = -(offset[0] * ux + offset[1] * uy)
         a = self.smoothing
-        self._taken += a * (float(taken) - self._taken)
-        self._travel += a * (float(d2) - self._travel)
+        self._dy = (1.0 - a) * self._dy + a * d * y / s2
+        self._dd = (1.0 - a) * self._dd + a * d * d / s2
+        self._dd2 = (1.0 - a) ** 2 * self._dd2 + a * a * d * d / s2
