@@ -6,7 +6,7 @@ Arrays in, arrays out: the environment calls ``FeatureSLAM.step`` once per simul
 odometry increment, its covariance and the scan of feature detections. Nothing here knows the world's
 ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
 
-Per step: predict -> if lost: relocation attempt (no map change unless it succeeds) -> associate ->
+Per step: predict (with the slip monitor's extra noise) -> if lost: relocation attempt (no map change unless it succeeds) -> associate ->
 kidnap evidence; a suspicious scan is held back (no update, no new features) and kept for relocation;
 after ``kidnap_consecutive`` of them the robot is lost -> otherwise batch update -> bar filters and
 freshness -> drop unconfirmed features (clutter) -> forget (only at the memory limit) -> initialise
@@ -22,6 +22,11 @@ Choices the papers leave open, written down here:
   never exceeded, new features are refused when nothing is eligible to forget).
 - Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
   to the identified features (the paper's remark that ids make relocation trivial).
+- Forgotten features are archived for relocation only (``relocation_archive``): a proof resting
+  mostly on them is refused, so that a forgotten look-alike place cannot be mistaken for a
+  remembered one (``_relocation_index``).
+- Wheel slip: the motion noise grows with the share of the encoders' travel the scans say did not
+  happen (``slip.py``); neither paper models slip, and the simulated Scout slips against walls.
 """
 
 from __future__ import annotations
