@@ -20,23 +20,21 @@ from slam_gym.slam.slip import SlipMonitor
 
 def test_share_is_the_weighted_fit_of_what_the_scans_take_back_with_its_standard_error():
     mon = SlipMonitor(gain=3.0, smoothing=0.3, min_travel=0.002, dead_zone=0.2)
-    prior, cov = np.array([1.0, 2.0, 0.3]), np.diag([1e-4, 1e-4, 1e-5])
     assert mon.share == 0.0 and mon.share_se == np.inf and mon.excess() == 0.0
     for k in range(60):  # the scans say 70% of each step's travel did not happen, at varying speeds
-        w = np.array([0.02, 0.01]) * (1 + k % 3)
-        mon.observe(prior, prior + [*w, 0.0], -0.7 * w, cov)
+        d = 0.022 * (1 + k % 3)
+        mon.observe(d, -0.7 * d, 1e-4)  # offset along the travel: 70% of it backwards, SD 1 cm
     assert mon.share == pytest.approx(0.7, abs=1e-9)
     # Standard error of the fading-weight fit: sqrt(sum a^2 d^2 / s^2) / sum a d^2 / s^2, about
-    # sqrt(a / (2 - a)) s / d here (d 2.2-6.7 cm, s 1 cm): about 0.09.
+    # sqrt(a / (2 - a)) s / d here (d 2.2-6.6 cm, s 1 cm): about 0.09.
     assert 0.05 < mon.share_se < 0.2
     assert mon.excess() == pytest.approx(0.7 - 0.2 - 2 * mon.share_se)
-    mon.observe(prior, prior + [0.001, 0.0, 0.0], [5.0, 0.0], cov)  # 1 mm: all noise, not counted
+    mon.observe(0.001, 5.0, 1e-4)  # 1 mm: all noise, not counted
     assert mon.share == pytest.approx(0.7, abs=1e-9)
     # A precise scan outweighs an imprecise one: the share follows the precise one.
     mon.reset()
-    w = np.array([0.03, 0.0])
-    mon.observe(prior, prior + [*w, 0.0], -1.0 * w, np.diag([1e-6, 1e-6, 1e-6]))
-    mon.observe(prior, prior + [*w, 0.0], 0.0 * w, np.diag([1e-2, 1e-2, 1e-2]))
+    mon.observe(0.03, -0.03, 1e-6)
+    mon.observe(0.03, 0.0, 1e-2)
     assert mon.share > 0.9
     mon.reset()
     assert mon.share == 0.0
@@ -47,10 +45,9 @@ def test_noise_is_added_beyond_the_dead_zone_along_and_a_quarter_across_the_trav
     Q = np.diag([1e-6, 2e-6, 3e-6])
     u = np.array([0.03, 0.04, 0.1])  # 5 cm, direction (0.6, 0.8) in the robot frame
     assert mon.inflate(u, Q) is Q  # no evidence yet: the encoders as they are
-    precise = np.diag([1e-8, 1e-8, 1e-8])  # s = 0.1 mm: the standard error is negligible
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.015, 0.0], precise)  # share 0.15, inside the dead zone
+    mon.observe(0.1, -0.015, 1e-8)  # share 0.15 (SD 0.1 mm: a negligible standard error), in the dead zone
     assert mon.share == pytest.approx(0.15) and mon.inflate(u, Q) is Q
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], precise)  # share 0.9
+    mon.observe(0.1, -0.09, 1e-8)  # share 0.9
     Qs = mon.inflate(u, Q)
     var = (3.0 * mon.excess() * 0.05) ** 2
     assert mon.excess() == pytest.approx(0.9 - 0.2, abs=0.01)
@@ -60,9 +57,8 @@ def test_noise_is_added_beyond_the_dead_zone_along_and_a_quarter_across_the_trav
     assert across @ extra @ across == pytest.approx(0.25 * var)
     assert Qs[2, 2] == Q[2, 2] and np.array_equal(Qs[:2, 2], Q[:2, 2])
     assert np.array_equal(Q, np.diag([1e-6, 2e-6, 3e-6]))  # not modified in place
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], np.diag([1.0, 1.0, 1.0]))  # 1 m SD: no evidence
     mon.reset()
-    mon.observe(np.zeros(3), [0.1, 0.0, 0.0], [-0.09, 0.0], np.diag([1e-2, 1e-2, 1e-2]))  # 10 cm SD
+    mon.observe(0.1, -0.09, 1e-2)  # SD 10 cm
     assert mon.share == pytest.approx(0.9) and mon.excess() == 0.0  # not significant: no extra noise
 
 
@@ -75,11 +71,13 @@ def test_pose_offset_is_the_pose_error_the_observations_imply():
     true_pose = ekf.x[:3] + [-0.03, 0.02, 0.0]  # the robot is 3 cm behind and 2 cm left of the estimate
     d = ekf.feature_means - true_pose[:2]
     z = np.column_stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) - true_pose[2]])
-    offset, cov = ekf.prepare_update(np.arange(8), z, np.diag([1e-8, 1e-8])).pose_offset()
-    np.testing.assert_allclose(offset, [-0.03, 0.02, 0.0], atol=2e-3)
-    assert np.all(np.linalg.eigvalsh(cov) > 0) and np.sqrt(cov[0, 0]) < 0.02
+    prepared = ekf.prepare_update(np.arange(8), z, np.diag([1e-8, 1e-8]))
+    for direction, expected in (([1.0, 0.0], -0.03), ([0.0, 1.0], 0.02), ([0.6, 0.8], -0.002)):
+        along, var = prepared.pose_offset_along(np.array(direction))
+        assert along == pytest.approx(expected, abs=2e-3)
+        assert 0.0 < var < 0.02**2
     one = ekf.prepare_update(np.arange(1), z[:1], np.diag([1e-8, 1e-8]))
-    assert one.pose_offset() is None  # one observation cannot fix a pose
+    assert one.pose_offset_along(np.array([1.0, 0.0])) is None  # one observation cannot fix a pose
 
 
 def _push_against_a_wall(monkeypatch, slip_gain):

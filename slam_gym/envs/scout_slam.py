@@ -295,9 +295,9 @@ class ScoutSLAMEnv(gym.Env):
             raise ValueError(f"action must be two numbers [left, right], got {action!r}") from None
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) [left, right wheel speed], got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's wrapper costs more than the work
 
     def _checked_pose(self, x, y, theta) -> tuple[float, float, float]:
         try:

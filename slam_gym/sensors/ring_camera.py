@@ -133,9 +133,12 @@ class RingCamera:
         on_wall = hit[None, :] & (z >= 0.0) & (z <= cfg.wall_height)
         u = (s * self.wall_length[idx] / PANEL_WIDTH).astype(np.intp)
         column = np.where(hit, self.atlas_offset[idx] + u, 0)  # (W,) panel column in the atlas
-        band = np.clip((z * (1.0 / self.band_height)).astype(np.int32), 0, PANEL_ROWS - 1)
+        # Only on-wall pixels keep their band, and there 0 <= z <= wall_height: no lower clip needed.
+        band = np.minimum((z * (1.0 / self.band_height)).astype(np.int32), PANEL_ROWS - 1)
         # A wall column has one depth, a floor or ceiling row one plane distance: shade per line.
-        wall_entry = (column * PANEL_ROWS * SHADE_LEVELS + _shade_level(dist))[None, :] + band * SHADE_LEVELS
+        # (int32 throughout: the palette has fewer than 2^31 entries, and half-width ints halve the traffic.)
+        column_entry = (column * PANEL_ROWS * SHADE_LEVELS + _shade_level(dist)).astype(np.int32)
+        wall_entry = band * np.int32(SHADE_LEVELS) + column_entry[None, :]
         entry = np.where(on_wall, wall_entry, self._tile_entries(pose, directions))
         # take() along axis 0 gathers whole RGB rows; it is several times faster than palette[entry].
         return np.take(self.palette, entry, axis=0)

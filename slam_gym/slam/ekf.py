@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dtrtri
+from scipy.linalg.lapack import dpotrf, dpotrs, dtrtri
 
 from .geometry import observe_points, wrap_angle, wrap_angle_scalar
 
@@ -89,20 +89,26 @@ class PreparedUpdate:
     W: np.ndarray  # (N, 2k) P H^T L^-T
     v: np.ndarray  # (2k,) whitened innovation L^-1 nu
 
-    def pose_offset(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The pose error the observations alone imply and its covariance: the weighted least-squares
-        offset delta (3,) with H_pose delta ~ nu under S (what the scan says, before the gain weighs it
-        against the prediction), and (H_pose^T S^-1 H_pose)^-1 (3, 3). None if the scan does not
-        determine the pose (fewer than two observations, or a degenerate geometry)."""
+    def pose_offset_along(self, direction) -> tuple[float, float] | None:
+        """The pose error the observations alone imply, projected on a unit ``direction`` (2,) of
+        the plane, and its variance.
+
+        The offset is the weighted least-squares delta with H_pose delta ~ nu under S (what the scan
+        says, before the gain weighs it against the prediction); its covariance is
+        (H_pose^T S^-1 H_pose)^-1. None if the scan does not determine the pose (fewer than two
+        observations, or a degenerate geometry).
+        """
         A = self.Linv @ self.Hs[:, :3]
         if len(A) < 4:
             return None
-        info = A.T @ A
-        try:
-            cov = np.linalg.inv(info)
-        except np.linalg.LinAlgError:
+        L, info = dpotrf(A.T @ A, lower=1)
+        if info != 0:
             return None
-        return cov @ (A.T @ self.v), cov
+        e = np.array([direction[0], direction[1], 0.0])
+        x, info = dpotrs(L, np.column_stack([A.T @ self.v, e]), lower=1)
+        if info != 0:
+            return None
+        return float(e @ x[:, 0]), float(e @ x[:, 1])
 
     @property
     def prefix_d2(self) -> np.ndarray:

@@ -594,9 +594,13 @@ class FeatureSLAM:
         self._after_update(assoc, z, attrs)
         n_paired = int(paired.sum())
         if n_paired >= 2 and self.slip is not None and self._motion is not None:
-            offset = prepared.pose_offset()
-            if offset is not None:
-                self.slip.observe(*self._motion, *offset)
+            prior, predicted = self._motion
+            w = predicted[:2] - prior[:2]
+            d = math.hypot(w[0], w[1])
+            if d >= self.slip.min_travel:
+                along = prepared.pose_offset_along(w / d)
+                if along is not None:
+                    self.slip.observe(d, *along)
 
         # Clutter that became a feature is never seen again: drop unconfirmed features that were in
         # view but unmatched too often. Marginalising a once-seen feature leaves the rest unchanged.

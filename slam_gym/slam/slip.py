@@ -9,7 +9,7 @@ driven process noise (adaptive Kalman filtering, Mehra 1972), on the one quantit
 
 After each update that paired at least two observations, with w = x_pred - x_prior this step's
 odometric travel (length d, direction u) and delta the pose offset the scan alone implies (the
-weighted least-squares pose error behind the innovations, ``PreparedUpdate.pose_offset``; positions,
+weighted least-squares pose error behind the innovations, ``PreparedUpdate.pose_offset_along``; positions,
 world frame) with variance s^2 along u, each step is one observation y = -delta . u = r d + noise(s)
 of the share r of the travel that did not happen. r is their weighted least-squares fit with
 exponentially fading weights (``smoothing`` on the newest step),
@@ -78,19 +78,14 @@ class SlipMonitor:
         Q[:2, :2] += 0.25 * var * np.array([[ay * ay, -ax * ay], [-ax * ay, ax * ax]])
         return Q
 
-    def observe(self, prior, predicted, offset, offset_cov) -> None:
-        """Pose before the prediction and after it, and the pose offset the scan implies with its
-        covariance (``PreparedUpdate.pose_offset``; only x, y are used)."""
-        wx, wy = predicted[0] - prior[0], predicted[1] - prior[1]
-        d = math.hypot(wx, wy)
-        if d < self.min_travel:
+    def observe(self, travel: float, offset_along: float, offset_var: float) -> None:
+        """One step: its odometric ``travel`` d (m), and the pose offset the scan implies along the
+        travel's direction with its variance s^2 (``PreparedUpdate.pose_offset_along``)."""
+        d = float(travel)
+        if d < self.min_travel or not offset_var > 0.0:
             return
-        ux, uy = wx / d, wy / d
-        s2 = ux * ux * offset_cov[0, 0] + 2.0 * ux * uy * offset_cov[0, 1] + uy * uy * offset_cov[1, 1]
-        if not s2 > 0.0:
-            return
-        y = -(offset[0] * ux + offset[1] * uy)
+        y = -float(offset_along)
         a = self.smoothing
-        self._dy = (1.0 - a) * self._dy + a * d * y / s2
-        self._dd = (1.0 - a) * self._dd + a * d * d / s2
-        self._dd2 = (1.0 - a) ** 2 * self._dd2 + a * a * d * d / s2
+        self._dy = (1.0 - a) * self._dy + a * d * y / offset_var
+        self._dd = (1.0 - a) * self._dd + a * d * d / offset_var
+        self._dd2 = (1.0 - a) ** 2 * self._dd2 + a * a * d * d / offset_var
