@@ -43,9 +43,11 @@ def wheel_increment(
     delta = wheel_radius * (dphi_right - dphi_left) / wheel_base
     g1, g2, dg1, dg2 = _arc_terms(delta)
     u = np.array([d * g1, d * g2, delta])
-    dd = np.array([0.5 * wheel_radius, 0.5 * wheel_radius])  # d(d)/d(phi_l, phi_r)
-    ddelta = np.array([-wheel_radius / wheel_base, wheel_radius / wheel_base])
-    jac = np.stack([dd * g1 + d * dg1 * ddelta, dd * g2 + d * dg2 * ddelta, ddelta])
+    # Scalars, not 2-vectors: this runs every step, and small-array overhead was most of its cost.
+    dd = 0.5 * wheel_radius  # d(d)/d(phi_l) = d(d)/d(phi_r)
+    dl, dr = -wheel_radius / wheel_base, wheel_radius / wheel_base  # d(delta)/d(phi_l, phi_r)
+    a1, a2 = d * dg1, d * dg2
+    jac = np.array([[dd * g1 + a1 * dl, dd * g1 + a1 * dr], [dd * g2 + a2 * dl, dd * g2 + a2 * dr], [dl, dr]])
     return u, jac
 
 

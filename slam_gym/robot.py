@@ -143,8 +143,11 @@ class Robot:
         u, jac = wheel_increment(encoder[0], encoder[1], cfg.wheel_radius, cfg.wheel_base)
         q = increment_covariance(jac, cfg.sigma_phi)
         # Keep Q invertible when the noise is zero or the wheels stand still.
-        q = q + np.diag([1e-12, 1e-12, 1e-12])
+        q = q + _Q_FLOOR
         return StepMotion(u, q, encoder, true_wheel, collided)
+
+
+_Q_FLOOR = np.diag([1e-12, 1e-12, 1e-12])
 
 
 def _contacts(body: pymunk.Body) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -155,6 +155,7 @@ class ScoutSLAMEnv(gym.Env):
         self._steps = 0
         self._kidnap_pending = False
         self._seen = np.zeros(self._world.occupancy.shape, dtype=bool)
+        self._n_seen = 0  # == count_nonzero(self._seen), kept by _mark_seen
         self._reachable_flat = self._world.occupancy.reachable.reshape(-1)
         self._n_reachable = max(int(self._reachable_flat.sum()), 1)
         self._coverage_steps = np.arange(0.0, cfg.sensor.max_range, _COVERAGE_SAMPLE_SPACING)
@@ -198,7 +199,7 @@ class ScoutSLAMEnv(gym.Env):
         self._kidnap_pending = False
         self._steps += 1
         previous_map_error = self._map_error
-        info = self._info(out, rows, true_ids, collided=motion.collided, kidnapped=kidnapped)
+        info = self._info(out, rows, true_ids, collided=motion.collided, kidnapped=kidnapped, truth=pose)
         self._true_path.append(pose[:2].copy())
         self._est_path.append(out.pose[:2].copy())
         if out.relocalized:
@@ -342,10 +343,11 @@ class ScoutSLAMEnv(gym.Env):
             return 0
         fresh = np.unique(fresh)
         seen[fresh] = True
+        self._n_seen += len(fresh)
         return int(len(fresh))
 
-    def _info(self, out, rows, true_ids, collided: bool, kidnapped: bool) -> dict:
-        truth = self._robot.pose
+    def _info(self, out, rows, true_ids, collided: bool, kidnapped: bool, truth=None) -> dict:
+        truth = self._robot.pose if truth is None else truth  # pymunk's pose read is not free
         est, cov = out.pose, out.covariance
         err = np.array([est[0] - truth[0], est[1] - truth[1], float(wrap_angle(est[2] - truth[2]))])
         nees = 0.0
@@ -371,7 +373,7 @@ class ScoutSLAMEnv(gym.Env):
             "relocalized": bool(out.relocalized),
             "nees": nees if math.isfinite(nees) else 0.0,
             "collision": bool(collided),
-            "coverage": float(np.count_nonzero(self._seen) / self._n_reachable),
+            "coverage": float(self._n_seen / self._n_reachable),
             "true_pose": truth.astype(np.float64),
         }
 
@@ -387,7 +389,7 @@ class ScoutSLAMEnv(gym.Env):
             "image": self._image,
             "odometry": _bounded(self._odometry, _ODOMETRY_BOUND),
             "pose_estimate": _bounded(out.pose, _POSE_BOUND),
-            "pose_uncertainty": _bounded(np.sqrt(np.maximum(np.diag(out.covariance), 0.0)), _POSE_BOUND),
+            "pose_uncertainty": _bounded(np.sqrt(np.maximum(out.covariance.diagonal(), 0.0)), _POSE_BOUND),
             "features": np.minimum(np.maximum(feats.ravel(), self._feature_low), self._feature_high),
             "features_mask": mask,
             "ranges": self._ranges,
