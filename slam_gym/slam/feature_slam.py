@@ -275,12 +275,11 @@ class FeatureSLAM:
             known_ids = np.asarray(known_ids, dtype=np.int64).reshape(-1)
         elif c.association == "known":
             raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
-        none = np.full(m, -1, dtype=np.intp)
         if self.lost:
             return self._try_relocate(z, attrs, R, known_ids)
         if m == 0 or self.n_features == 0:
             may_be_new = (known_ids >= 0) if c.association == "known" else np.ones(m, bool)
-            return self._finish(z, attrs, R, none, may_be_new, known_ids)
+            return self._finish(z, attrs, R, np.full(m, -1, dtype=np.intp), may_be_new, known_ids)
 
         assoc, may_be_new, pred, prepared = self._associate(z, attrs, R, known_ids)
         suspicious = False
@@ -300,7 +299,7 @@ class FeatureSLAM:
         if suspicious:
             # Hold: a scan that may come from a kidnap must not touch the map.
             self._buffer_scan(z, attrs)
-            return self._report(none, np.zeros(m, bool), kidnap_suspected=True)
+            return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool), kidnap_suspected=True)
         self._scans = []
         return self._finish(z, attrs, R, assoc, may_be_new, known_ids, pred, prepared)
 
