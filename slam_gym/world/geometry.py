@@ -38,12 +38,27 @@ def cast_rays(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First wall hit along each ray from ``origin`` with unit ``directions`` (W, 2).
 
-    Keeps, per ray, the smallest ``t > 0`` with ``0 <= s <= 1`` (see ``_ray_wall_parameters``).
+    Keeps, per ray, the smallest ``t > 0`` with ``0 <= s <= 1`` (``o + t d = a + s (b - a)``, see
+    ``_ray_wall_parameters``).
 
     Returns ``(distance, wall_index, s)``: distance in metres (``max_range`` and index -1 where
     nothing is hit), and ``s`` the hit's position along its wall as a fraction of its length.
     """
-    t, s = _ray_wall_parameters(origin, directions, walls)
+    # One origin: both ray-dependent cross products are one (W, 2) @ (2, 2N) product, the per-wall
+    # one needs no ray at all (the same arithmetic as ``_ray_wall_parameters``, in fewer passes over
+    # the W x N pairs). Parallel pairs divide by zero and fail every comparison below.
+    a = walls[:, :2]
+    e = walls[:, 2:] - a
+    ap = a - np.asarray(origin, dtype=float).reshape(2)
+    n = len(walls)
+    M = np.empty((2, 2 * n))
+    M[0, :n], M[1, :n] = e[:, 1], -e[:, 0]  # denominators d x e
+    M[0, n:], M[1, n:] = -ap[:, 1], ap[:, 0]  # numerators of s, ap x d
+    products = directions @ M
+    num_t = ap[:, 0] * e[:, 1] - ap[:, 1] * e[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num_t / products[:, :n]
+        s = products[:, n:] / products[:, :n]
     t = np.where((t > _EPS) & (s >= 0.0) & (s <= 1.0) & (t < max_range), t, np.inf)
     idx = np.argmin(t, axis=1)
     rows = np.arange(len(directions))
