@@ -113,7 +113,7 @@ def test_office_tour_with_a_memory_limit_keeps_mapping_and_never_relocates():
     env.close()
 
 
-@pytest.mark.parametrize("archive,outcome", [(1000, "relocated"), (0, "wrong")])
+@pytest.mark.parametrize("archive,outcome", [(500, "relocated"), (0, "wrong")])
 def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(monkeypatch, archive, outcome):
     """Fig. 4's failure with a memory limit of 80, and its fix. The corridor's east and west legs
     carry the same corners; after the office tour the memory has forgotten the leg the robot is set

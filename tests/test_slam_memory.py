@@ -217,12 +217,19 @@ def test_forgotten_features_are_archived_for_relocation_only():
     extra = index.means[n:]
     d = np.min(np.linalg.norm(extra[:, None] - ekf.feature_means[None], axis=2), axis=1)
     assert len(extra) > 0 and np.all(d > cfg.relocation_merge_radius)
+    d_all = np.min(np.linalg.norm(means[:, None] - ekf.feature_means[None], axis=2), axis=1)
+    far = d_all > cfg.relocation_merge_radius
+    np.testing.assert_array_equal(extra, means[far])
+    np.testing.assert_array_equal(index.covs[n:], covs[far])
+    np.testing.assert_array_equal(index.bar_length[n:], bars[far, 2])
     assert not index.P_ff[:2 * n, 2 * n:].any()
     g = len(extra)
     off = index.P_ff[2 * n:, 2 * n:].reshape(g, 2, g, 2).copy()
     off[np.arange(g), :, np.arange(g), :] = 0.0
     assert not off.any()
-    # Without an archive the index is the live map.
-    slam.config = FeatureSLAMConfig(**{**cfg.__dict__, "relocation_archive": 0})
-    slam._archive = (means[:0], covs[:0], bars[:0])
-    assert len(slam._relocation_index()) == n
+    # Without an archive nothing is kept and the index is the live map.
+    slam = FeatureSLAM(FeatureSLAMConfig(**{**cfg.__dict__, "relocation_archive": 0}), np.random.default_rng(33))
+    slam.reset(w.start_pose())
+    n_forgotten = sum(rep.n_forgotten for rep in _drive_loop(w, slam, w.start_pose(), 200, known=False))
+    assert n_forgotten > 0 and len(slam._archive[0]) == 0
+    assert len(slam._relocation_index()) == slam.n_features

@@ -348,7 +348,8 @@ def jcbb_few_nulls(z, zhat, S_pred, R, compatible, confidence: float = 0.95, ic_
     Returns ``(result, scores)``: ``scores`` maps the tuple ``assoc`` of every hypothesis scored at the
     answer's level to its joint distance (for ``drop_ambiguous``); ``result.nodes`` counts the
     hypotheses scored. Distances agree with the search's to rounding; exact ties go to the first
-    hypothesis enumerated. ``tests/test_slam_speed_equivalence.py`` checks it against
+    hypothesis enumerated, which need not be the tree's first. There is no node limit: where a
+    ``max_nodes`` would have stopped ``jcbb`` early, this gives the complete search's answer. ``tests/test_slam_speed_equivalence.py`` checks it against
     ``jcbb_reference`` and the exhaustive search.
     """
     z = np.asarray(z, float).reshape(-1, 2)

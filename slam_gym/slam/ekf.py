@@ -76,7 +76,7 @@ def block_diag_stack(blocks: np.ndarray) -> np.ndarray:
     return out.reshape(k * a, k * b)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PreparedUpdate:
     """A factorised batch update (``FeatureEKF.prepare_update``), valid until the state changes."""
 
@@ -90,13 +90,14 @@ class PreparedUpdate:
     v: np.ndarray  # (2k,) whitened innovation L^-1 nu
 
     def pose_offset_along(self, direction) -> tuple[float, float] | None:
-        """The pose error the observations alone imply, projected on a unit ``direction`` (2,) of
-        the plane, and its variance.
+        """The pose error the innovations imply, projected on a unit ``direction`` (2,) of the plane,
+        and its variance.
 
         The offset is the weighted least-squares delta with H_pose delta ~ nu under S (what the scan
-        says, before the gain weighs it against the prediction); its covariance is
-        (H_pose^T S^-1 H_pose)^-1. None if the scan does not determine the pose (fewer than two
-        observations, or a degenerate geometry).
+        says, before the gain weighs it against the prediction); its variance comes from
+        (H_pose^T S^-1 H_pose)^-1. S = H P H^T + R holds the prior pose uncertainty too, so this is a
+        marginal variance, never below the pose's own. None if the scan does not determine the pose
+        (fewer than two observations, or a degenerate geometry).
         """
         A = self.Linv @ self.Hs[:, :3]
         if len(A) < 4:
@@ -224,6 +225,9 @@ class FeatureEKF:
         if prepared is None:
             return 0.0
         W, v = prepared.W, prepared.v
+        if W.shape[0] != len(self.x):
+            raise ValueError(f"prepared update is for a state of size {W.shape[0]}, the filter's is {len(self.x)}: "
+                             "prepare it again after adding or removing features")
         self.x += W @ v
         self.x[2] = wrap_angle_scalar(float(self.x[2]))
         if self.joseph:

@@ -113,7 +113,9 @@ class FeatureSLAMConfig:
     # Forgotten features kept (positions, marginal covariances, bars; not in the filter's state) for
     # relocation only: without them a place whose features were forgotten can only be matched to a
     # look-alike place still in the map; with them that match is refused. None or 0: the live map alone.
-    relocation_archive: int | None = 1000
+    # (While lost, relocation builds a dense index over live + archived features: with 200 live and
+    # 500 archived that is ~0.15 s and ~30 MB once per loss of track.)
+    relocation_archive: int | None = 500
     # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
     # been taking back; the motion noise grows with it. None: trust the encoders as they are.
     slip_gain: float | None = 3.0  # along-track noise SD = slip_gain * excess share * travel
@@ -170,7 +172,7 @@ class FeatureSLAMConfig:
                            _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
 
 
-@dataclass
+@dataclass  # not frozen: one is built every step, and a frozen dataclass's __init__ is slow
 class StepReport:
     """What one ``FeatureSLAM.step`` (or ``reset``) produced. Map arrays describe the map *after* the step.
 
@@ -540,8 +542,8 @@ class FeatureSLAM:
             d, _ = cKDTree(ekf.feature_means).query(means, k=1)
             far = d > self.config.relocation_merge_radius
             means, covs, bars = means[far], covs[far], bars[far]
-        elif self.config.association == "known":
-            means = means[:0]
+        elif self.config.association == "known":  # relocation fits the identified live features only
+            means, covs, bars = means[:0], covs[:0], bars[:0]
         n, g = ekf.n_features, len(means)
         P = np.zeros((2 * (n + g), 2 * (n + g)))
         P[:2 * n, :2 * n] = ekf.P[3:, 3:]

@@ -16,7 +16,10 @@ exponentially fading weights (``smoothing`` on the newest step),
 
     r = sum_k a_k d_k y_k / s_k^2  /  sum_k a_k d_k^2 / s_k^2,
 
-and its standard error follows from the same sums. The scan's offset, not the update's correction,
+and its standard error follows from the same sums. (That error treats the steps as independent;
+successive offsets share features and the filter's lag, so it is optimistic, one more reason for
+the dead zone below. The variance s^2 is the offset's marginal one, which includes the prior pose
+uncertainty.) The scan's offset, not the update's correction,
 is used: the correction is the offset times a gain that is small exactly when the odometry is
 trusted too much, so it would see a slip only once the filter had fallen far behind. Steps shorter
 than ``min_travel`` are not counted.
@@ -82,8 +85,9 @@ class SlipMonitor:
         """One step: its odometric ``travel`` d (m), and the pose offset the scan implies along the
         travel's direction with its variance s^2 (``PreparedUpdate.pose_offset_along``)."""
         d = float(travel)
-        if d < self.min_travel or not offset_var > 0.0:
-            return
+        finite = math.isfinite(offset_var) and math.isfinite(offset_along)
+        if d < self.min_travel or not (finite and offset_var > 0.0):
+            return  # a non-finite value would poison the running sums for good
         y = -float(offset_along)
         a = self.smoothing
         self._dy = (1.0 - a) * self._dy + a * d * y / offset_var

@@ -45,8 +45,10 @@ def cast_rays(
     nothing is hit), and ``s`` the hit's position along its wall as a fraction of its length.
     """
     # One origin: both ray-dependent cross products are one (W, 2) @ (2, 2N) product, the per-wall
-    # one needs no ray at all (the same arithmetic as ``_ray_wall_parameters``, in fewer passes over
-    # the W x N pairs). Parallel pairs divide by zero and fail every comparison below.
+    # one needs no ray at all (the equations of ``_ray_wall_parameters``, in fewer passes over the
+    # W x N pairs). Exactly parallel pairs divide by zero and fail every comparison below; unlike
+    # there, nearly parallel ones (|d x e| < 1e-12) are solved, which only matters for a ray within
+    # ~1e-11 m of a wall's centre line.
     a = walls[:, :2]
     e = walls[:, 2:] - a
     ap = a - np.asarray(origin, dtype=float).reshape(2)
