@@ -226,8 +226,7 @@ def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: in
     zhat = np.asarray(zhat, float).reshape(-1, 2)
     thr_arr, thr = _joint_thresholds(confidence, m)
 
-    row_n = compatible.sum(axis=1)
-    if max_nodes >= m + 1 and row_n.min() == 1 and row_n.max() == 1 and compatible.sum(axis=0).max() <= 1:
+    if max_nodes >= m + 1 and compatible.any(axis=1).all() and is_one_to_one(compatible):
         feats = compatible.argmax(axis=1)
         prefix = _prefix_d2(z, zhat, S_pred, R, np.arange(m)[None, :], feats[None, :])
         if prefix is not None and (prefix[0] <= thr_arr).all():
@@ -314,6 +313,13 @@ def jcbb(z, zhat, S_pred, R, compatible, confidence: float = 0.95, max_nodes: in
                       bool(state[4]))
 
 
+def is_one_to_one(compatible) -> bool:
+    """Whether every observation (row) has at most one allowed feature and every feature (column)
+    at most one allowed observation: then no choice of feature is left, only which to pair."""
+    compatible = np.asarray(compatible, bool)
+    return compatible.size > 0 and compatible.sum(axis=1).max() <= 1 and compatible.sum(axis=0).max() <= 1
+
+
 @lru_cache(maxsize=256)
 def _joint_thresholds(confidence: float, m: int):
     """chi-square gates of hypotheses with 1..m pairings (2h dof), as an array and a list."""
@@ -349,8 +355,9 @@ def jcbb_few_nulls(z, zhat, S_pred, R, compatible, confidence: float = 0.95, ic_
     answer's level to its joint distance (for ``drop_ambiguous``); ``result.nodes`` counts the
     hypotheses scored. Distances agree with the search's to rounding; exact ties go to the first
     hypothesis enumerated, which need not be the tree's first. There is no node limit: where a
-    ``max_nodes`` would have stopped ``jcbb`` early, this gives the complete search's answer. ``tests/test_slam_speed_equivalence.py`` checks it against
-    ``jcbb_reference`` and the exhaustive search.
+    ``max_nodes`` would have stopped ``jcbb`` early, this gives the complete search's answer.
+    ``tests/test_slam_speed_equivalence.py`` checks it against ``jcbb_reference`` and the exhaustive
+    search.
     """
     z = np.asarray(z, float).reshape(-1, 2)
     compatible = np.asarray(compatible, bool)
@@ -362,35 +369,23 @@ def jcbb_few_nulls(z, zhat, S_pred, R, compatible, confidence: float = 0.95, ic_
     S_pred = np.asarray(S_pred, float)
     R = np.asarray(R, float)
     thr, _ = _joint_thresholds(confidence, m)
-    one_to_one = compatible.sum(axis=1).max() == 1 and compatible.sum(axis=0).max() <= 1
-    scored = 0
+    one_to_one = is_one_to_one(compatible)
     if one_to_one:
-        # No choice of feature: level 0 is the full hypothesis, level 1 drops one observation.
-        # Dropping one after the full hypothesis' first failing prefix leaves that prefix as it
-        # was, so only those up to it can make an admissible hypothesis.
+        # No choice of feature: level 0 is the full hypothesis; level 1 (appended below) drops one.
         full = np.where(compatible.any(axis=1), compatible.argmax(axis=1), -1)[None, :]
         levels = [full]
-        if max_nulls >= 1 and len(live) > 1:
-            levels.append(None)  # built from level 0's first failure
     else:
         if ic_d2 is None:
             ic_d2 = individual_d2(z, zhat, S_pred, R)
         cands = _ordered_candidates(compatible, ic_d2)
-        levels = [nulls for nulls in range(min(max_nulls, len(live) - 1) + 1)]
-    first_failure = 0
-    for level in levels:
-        if one_to_one:
-            H = level
-            if H is None:
-                drop = live[:first_failure + 1]
-                H = np.repeat(full, len(drop), axis=0)
-                H[np.arange(len(drop)), drop] = -1
-        else:
-            H = _hypotheses(cands, live.tolist(), level, max_hypotheses)
-            if H is None:
-                return None
-            if len(H) == 0:
-                continue
+        levels = (_hypotheses(cands, live.tolist(), nulls, max_hypotheses)
+                  for nulls in range(min(max_nulls, len(live) - 1) + 1))
+    scored = 0
+    for H in levels:
+        if H is None:
+            return None
+        if len(H) == 0:
+            continue
         scored += len(H)
         mask = H >= 0
         h = int(mask[0].sum())
@@ -399,13 +394,18 @@ def jcbb_few_nulls(z, zhat, S_pred, R, compatible, confidence: float = 0.95, ic_
             return None
         fail = prefix > thr[:h]
         ok = ~fail.any(axis=1)
-        if not ok.any():
-            first_failure = int(fail[0].argmax())
-            continue
-        d2 = prefix[:, -1]
-        best = int(np.flatnonzero(ok)[np.argmin(d2[ok])])
-        scores = dict(zip(map(tuple, H.tolist()), d2.tolist()))
-        return JCBBResult(H[best].copy(), h, float(d2[best]), scored, True), scores
+        if ok.any():
+            d2 = prefix[:, -1]
+            best = int(np.flatnonzero(ok)[np.argmin(d2[ok])])
+            scores = dict(zip(map(tuple, H.tolist()), d2.tolist()))
+            return JCBBResult(H[best].copy(), h, float(d2[best]), scored, True), scores
+        if one_to_one and len(levels) == 1 and max_nulls >= 1 and len(live) > 1:
+            # Dropping an observation after the full hypothesis' first failing prefix leaves that
+            # prefix as it was: only those up to it can make an admissible hypothesis.
+            drop = live[:int(fail[0].argmax()) + 1]
+            H1 = np.repeat(full, len(drop), axis=0)
+            H1[np.arange(len(drop)), drop] = -1
+            levels.append(H1)
     return None
 
 

@@ -6,8 +6,8 @@ Arrays in, arrays out: the environment calls ``FeatureSLAM.step`` once per simul
 odometry increment, its covariance and the scan of feature detections. Nothing here knows the world's
 ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
 
-Per step: predict (with the slip monitor's extra noise) -> if lost: relocation attempt (no map change unless it succeeds) -> associate ->
-kidnap evidence; a suspicious scan is held back (no update, no new features) and kept for relocation;
+Per step: predict (with the slip monitor's extra noise) -> if lost: relocation attempt (no map change
+unless it succeeds) -> associate -> kidnap evidence; a suspicious scan is held back (no update, no new features) and kept for relocation;
 after ``kidnap_consecutive`` of them the robot is lost -> otherwise batch update -> bar filters and
 freshness -> drop unconfirmed features (clutter) -> forget (only at the memory limit) -> initialise
 new features from observations far from every mapped feature.
@@ -38,10 +38,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..validation import choice, flag, integer, number, optional_integer
-from .association import (chi2_threshold, drop_ambiguous, jcbb, jcbb_few_nulls, joint_gates,
-                          known_association, nearest_neighbour, unary_test)
+from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, jcbb, jcbb_few_nulls,
+                          joint_gates, known_association, nearest_neighbour, unary_test)
 from .bars import BarMap
-from .ekf import FeatureEKF
+from .ekf import FeatureEKF, block_diag_stack
 from .geometry import observe_points, wrap_angle, wrap_half
 from .memory import FeatureMemory
 from .slip import SlipMonitor
@@ -350,7 +350,7 @@ class FeatureSLAM:
         if c.association == "nn":
             a = nearest_neighbour(d2[rows][:, cand], sub)
         else:
-            if len(rows) == len(cand) and (sub.sum(axis=0) == 1).all():
+            if is_one_to_one(sub):
                 # One-to-one: JCBB's answer is the full hypothesis if all its prefixes pass the joint
                 # test (``jcbb``), and the update's own factorisation of its innovation covariance
                 # gives the prefix distances: test it with that, and keep the factorisation.
@@ -523,9 +523,9 @@ class FeatureSLAM:
         Such a place is refused and the search goes on: the archive only stops a look-alike from
         winning. (Accepting them was tried: on a thin map, limit 40, stale archived estimates gave a
         kidnap-free tour a relocation 12 m off.)"""
-        n = self.ekf.n_features
-        paired = np.asarray(assoc)[np.asarray(assoc) >= 0]
-        return bool(len(paired)) and int((paired >= n).sum()) * 2 > len(paired)
+        assoc = np.asarray(assoc)
+        paired = assoc[assoc >= 0]
+        return bool(len(paired)) and int((paired >= self.ekf.n_features).sum()) * 2 > len(paired)
 
     def _relocation_index(self) -> MapIndex:
         """The map relocation searches: the filter's features with their joint covariance, then the
@@ -544,12 +544,10 @@ class FeatureSLAM:
             means, covs, bars = means[far], covs[far], bars[far]
         elif self.config.association == "known":  # relocation fits the identified live features only
             means, covs, bars = means[:0], covs[:0], bars[:0]
-        n, g = ekf.n_features, len(means)
-        P = np.zeros((2 * (n + g), 2 * (n + g)))
+        n = ekf.n_features
+        P = np.zeros((2 * (n + len(means)),) * 2)
         P[:2 * n, :2 * n] = ekf.P[3:, 3:]
-        if g:
-            P4 = P[2 * n:, 2 * n:].reshape(g, 2, g, 2)
-            P4[np.arange(g), :, np.arange(g), :] = covs
+        P[2 * n:, 2 * n:] = block_diag_stack(covs)
         return MapIndex(np.concatenate([ekf.feature_means, means]), P,
                         np.concatenate([b.angle, bars[:, 0]]), np.concatenate([b.angle_var, bars[:, 1]]),
                         np.concatenate([b.length, bars[:, 2]]), np.concatenate([b.length_var, bars[:, 3]]))
