@@ -21,6 +21,25 @@ def make_env():
         env.close()
 
 
+@pytest.fixture
+def feature_slam_settings(monkeypatch):
+    """``change(**fields)``: every FeatureSLAM built for the rest of the test (inside gym.make too)
+    uses its config with these FeatureSLAMConfig fields replaced; for settings gym.make does not take."""
+    import dataclasses
+
+    from slam_gym.slam import feature_slam
+
+    init = feature_slam.FeatureSLAM.__init__
+
+    def change(**fields):
+        def patched(self, config=None, rng=None):
+            init(self, dataclasses.replace(config or feature_slam.FeatureSLAMConfig(), **fields), rng)
+
+        monkeypatch.setattr(feature_slam.FeatureSLAM, "__init__", patched)
+
+    return change
+
+
 def drive(env, n, seed=0):
     """n steps of a seeded random-but-smooth policy; returns the list of (obs, reward, info)."""
     rng = np.random.default_rng(seed)

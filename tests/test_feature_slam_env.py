@@ -114,26 +114,45 @@ def test_office_tour_with_a_memory_limit_keeps_mapping_and_never_relocates():
 
 
 @pytest.mark.parametrize("archive,outcome", [(500, "relocated"), (0, "wrong")])
-def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(monkeypatch, archive, outcome):
+def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(feature_slam_settings, archive, outcome):
     """Fig. 4's failure with a memory limit of 80, and its fix. The corridor's east and west legs
     carry the same corners; after the office tour the memory has forgotten the leg the robot is set
     down in (seed 10, first kidnap). Against the live map alone the other leg is the only match and
     relocation lands 10 m off; with the archive of forgotten features both legs are candidates, and
     the robot is placed in the right one."""
-    import dataclasses
-
     from agents import relocation_trials
-    from slam_gym.slam import feature_slam
 
-    init = feature_slam.FeatureSLAM.__init__
-
-    def patched(self, config=None, rng=None):
-        init(self, dataclasses.replace(config or feature_slam.FeatureSLAMConfig(), relocation_archive=archive), rng)
-
-    monkeypatch.setattr(feature_slam.FeatureSLAM, "__init__", patched)
+    feature_slam_settings(relocation_archive=archive)
     (row,) = relocation_trials.run_episode(10, memory_limit=80, n_kidnaps=1, route="tour")
     assert row["outcome"] == outcome
     if outcome == "relocated":
         assert np.hypot(row["error_x"], row["error_y"]) < 0.3
     else:
         assert np.hypot(row["error_x"], row["error_y"]) > 5.0
+
+
+@pytest.mark.parametrize("second_look", [True, False])
+def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, second_look):
+    """A random walk in a seeded random building (seed 7): at step 587 the wheel encoders' turn is
+    4 SD off (0.067 rad), and every observation of that scan fails its individual gate. With the
+    second look at 4 SD (``FeatureSLAMConfig.recovery_sigma``) the scan pairs; without it the filter
+    declares itself lost and relocates, a relocation without a kidnap."""
+    from agents.policies import RandomWalk
+
+    if not second_look:
+        feature_slam_settings(recovery_sigma=None)
+    env = gym.make("ScoutSLAM-v0", layout="random", max_episode_steps=700, observation_keys=("pose_estimate",))
+    obs, info = env.reset(seed=7)
+    policy = RandomWalk(seed=7)
+    worst, lost, relocated = 0.0, 0, 0
+    for _ in range(660):
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+        worst = max(worst, info["pose_error"])
+        lost += env.unwrapped._estimator._slam.lost
+        relocated += info["relocalized"]
+    env.close()
+    assert worst < 0.05  # the estimate itself was never far off
+    if second_look:
+        assert lost == 0 and relocated == 0
+    else:
+        assert lost > 20 and relocated == 1

@@ -95,6 +95,38 @@ def test_no_relocation_without_kidnap_long(seed):
     assert not any(r.relocalized or r.lost for _, r, _ in out)
 
 
+@pytest.mark.parametrize("second_look", [True, False])
+def test_an_encoder_outlier_is_a_second_look_not_a_kidnap(second_look):
+    """One step's odometry turns 5 SD (0.15 rad) too far: every observation then fails its individual
+    gate. With the second look (process noise widened to ``recovery_sigma`` = 4 SD) the scan pairs
+    and the heading is corrected at once; without it the scan is held as a possible kidnap, and the
+    filter pairs nothing for several steps while the heading stays wrong."""
+    rng = np.random.default_rng(21)
+    w = SynthWorld(rng, clutter_rate=0.3, pd=0.9)
+    changes = {} if second_look else {"recovery_sigma": None}
+    slam = FeatureSLAM(FeatureSLAMConfig(max_range=w.max_range, **changes), np.random.default_rng(22))
+    pose = w.start_pose()
+    slam.reset(pose)
+    reports, errors = [], []
+    for t in range(1, 241):
+        u_true = w.loop_increment()
+        u, Q = w.odometry(u_true)
+        if t == 200:
+            Q = np.diag([Q[0, 0], Q[1, 1], 0.03**2])
+            u = u_true + [0.0, 0.0, 0.15]
+        pose = w.move(pose, u_true)
+        z, a, _ = w.scan(pose)
+        reports.append(slam.step(u, Q, z, a, w.R))
+        errors.append(pose_error(pose, reports[-1].pose))
+    assert not any(r.kidnap_suspected or r.lost for r in reports[:199])
+    if second_look:
+        assert not any(r.kidnap_suspected or r.lost or r.relocalized for r in reports)
+        assert abs(errors[199][2]) < 0.03 and max(abs(e[2]) for e in errors[199:]) < 0.03
+    else:
+        assert reports[199].kidnap_suspected
+        assert all(r.n_paired == 0 for r in reports[199:207]) and min(abs(e[2]) for e in errors[199:207]) > 0.1
+
+
 def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
     """Kidnapped into a region the map has never seen: the filter must notice, stay lost without
     updating the map, and relocate once carried back to the mapped loop."""

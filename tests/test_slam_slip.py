@@ -1,21 +1,31 @@
-"""Wheel slip: the slip monitor's running share and noise, and the Scout pushing a wall.
+"""Wheel slip: the bumped-step noise, the slip monitor's running share and noise, and the Scout
+pushing walls.
 
-Without it the encoders' full count drives the filter off its map while the Scout presses against
-a wall (4.5 m within 300 steps here); with it the error stays under a metre (0.83 m), and the
-monitor stays silent on the office tours (their maps are those without it).
+With neither, the encoders' full count drives the filter off its map while the Scout presses
+against a wall (4.5 m within 300 steps here). The bumper alone keeps it within 4 cm; the slip
+monitor alone (a robot without a bumper, or contact the bumper misses) within a metre.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import slam_gym  # noqa: F401
-from slam_gym.slam import feature_slam
-from slam_gym.slam.slip import SlipMonitor
+from slam_gym.slam.slip import SlipMonitor, bumped_covariance
+
+
+def test_a_bumped_step_makes_its_travel_and_turn_uncertain_in_every_direction():
+    Q = np.diag([1e-6, 2e-6, 3e-6])
+    u = np.array([0.03, 0.04, 0.1])  # 5 cm and 0.1 rad
+    Qb = bumped_covariance(u, Q, share=1.0, lever=0.06)
+    var = (0.05 + 0.06 * 0.1) ** 2
+    assert np.allclose(Qb - Q, np.diag([var, var, 0.01]))
+    assert np.allclose(bumped_covariance(u, Q, share=0.5, lever=0.06) - Q, 0.25 * (Qb - Q))
+    turn = bumped_covariance(np.array([0.0, 0.0, -0.2]), Q, share=1.0, lever=0.05)  # a turn in place
+    assert np.allclose(turn - Q, np.diag([0.01**2, 0.01**2, 0.04]))
+    assert np.array_equal(Q, np.diag([1e-6, 2e-6, 3e-6]))  # not modified in place
 
 
 def test_share_is_the_weighted_fit_of_what_the_scans_take_back_with_its_standard_error():
@@ -80,13 +90,8 @@ def test_pose_offset_is_the_pose_error_the_observations_imply():
     assert one.pose_offset_along(np.array([1.0, 0.0])) is None  # one observation cannot fix a pose
 
 
-def _push_against_a_wall(monkeypatch, slip_gain):
-    init = feature_slam.FeatureSLAM.__init__
-
-    def patched(self, config=None, rng=None):
-        init(self, dataclasses.replace(config or feature_slam.FeatureSLAMConfig(), slip_gain=slip_gain), rng)
-
-    monkeypatch.setattr(feature_slam.FeatureSLAM, "__init__", patched)
+def _push_against_a_wall(feature_slam_settings, **changes):
+    feature_slam_settings(**changes)
     env = gym.make("ScoutSLAM-v0", max_episode_steps=10_000, observation_keys=("pose_estimate",))
     obs, info = env.reset(seed=0)
     slam = env.unwrapped._estimator._slam
@@ -104,15 +109,72 @@ def _push_against_a_wall(monkeypatch, slip_gain):
     return max(errors), collided, lost, relocated
 
 
-def test_pushing_a_wall_keeps_the_pose_on_the_map(monkeypatch):
-    worst, collided, lost, relocated = _push_against_a_wall(monkeypatch, slip_gain=3.0)
+@pytest.mark.parametrize("changes, bound", [({}, 0.1), ({"slip_gain": None}, 0.1)])
+def test_with_the_bumper_pushing_a_wall_keeps_the_pose_on_the_map(feature_slam_settings, changes, bound):
+    worst, collided, lost, relocated = _push_against_a_wall(feature_slam_settings, **changes)
     assert collided > 200  # it really pressed against the wall
+    assert worst < bound and lost == 0 and not relocated
+
+
+def test_the_slip_monitor_alone_bounds_the_push(feature_slam_settings):
+    worst, collided, lost, relocated = _push_against_a_wall(feature_slam_settings, bump_slip=None)
+    assert collided > 200
     # Where the slide ends in a corner the filter has fallen behind and loses track for a few
     # scans; if its relocation moves it, it moves it onto the true pose.
     assert worst < 1.0 and lost <= 10
     assert all(error < 0.2 for error in relocated)
 
 
-def test_without_the_slip_monitor_the_filter_drives_off_its_map(monkeypatch):
-    worst, collided, _, _ = _push_against_a_wall(monkeypatch, slip_gain=None)
+def test_trusting_the_encoders_the_filter_drives_off_its_map(feature_slam_settings):
+    worst, collided, _, _ = _push_against_a_wall(feature_slam_settings, bump_slip=None, slip_gain=None)
     assert collided > 200 and worst > 2.0
+
+
+class _Pusher:
+    """A stubborn policy (an untrained agent's habit): drive on; after a bump keep pushing at full
+    speed for ``hold`` steps, then back off and turn by a random angle."""
+
+    def __init__(self, hold: int, seed: int):
+        self.hold, self.rng, self.plan, self.pushing = hold, np.random.default_rng(seed), [], 0
+
+    def act(self, info) -> np.ndarray:
+        if self.plan:
+            return self.plan.pop(0)
+        if info["collision"] or self.pushing:
+            self.pushing += 1
+            if self.pushing > self.hold:
+                self.pushing = 0
+                turn = self.rng.choice([-1.0, 1.0])
+                self.plan = [np.array([-0.6, -0.6])] * 3 + [np.array([-turn, turn])] * int(self.rng.integers(4, 16))
+            return np.array([1.0, 1.0])
+        wobble = self.rng.normal(0.0, 0.15)
+        return np.clip(np.array([0.9 - wobble, 0.9 + wobble]), -1.0, 1.0)
+
+
+def _push_around(seed: int, steps: int = 1000, hold: int = 40):
+    env = gym.make("ScoutSLAM-v0", max_episode_steps=steps, observation_keys=("pose_estimate",))
+    _, info = env.reset(seed=seed)
+    slam = env.unwrapped._estimator._slam
+    policy = _Pusher(hold, seed)
+    worst, collided, lost, relocated = 0.0, 0, 0, 0
+    for _ in range(steps):
+        _, _, _, _, info = env.step(policy.act(info))
+        worst = max(worst, info["pose_error"])
+        collided += info["collision"]
+        lost += slam.lost
+        relocated += info["relocalized"]
+    env.close()
+    return worst, collided, lost, relocated
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_policy_that_keeps_pushing_walls_never_loses_the_scout(seed):
+    worst, collided, lost, relocated = _push_around(seed)
+    assert collided > 200
+    assert worst < 0.5 and lost == 0 and relocated == 0
+
+
+def test_trusting_the_encoders_a_pushing_policy_loses_the_scout(feature_slam_settings):
+    feature_slam_settings(bump_slip=None, slip_gain=None)
+    worst, collided, lost, relocated = _push_around(0)
+    assert collided > 200 and (worst > 1.0 or relocated > 0)

@@ -114,7 +114,7 @@ class FeatureEstimator:
     def step(self, motion, rows, true_ids, image, true_pose) -> EstimatorOutput:
         report = self._slam.step(
             motion.odometry, motion.covariance, rows[:, :2], rows[:, 2:], self._r,
-            known_ids=true_ids if self._known else None,
+            known_ids=true_ids if self._known else None, bumped=motion.collided,
         )
         self._report = report
         handles = report.observation_handles

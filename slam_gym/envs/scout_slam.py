@@ -6,8 +6,9 @@ A differential-drive Scout (11 cm x 4 cm, second paper) drives through a buildin
 pymunk walls (the fixed "office" floor, seeded "random" buildings or a layout file). Every
 ``step()`` moves the robot by physics, reads its noisy wheel encoders, scans wall features
 (range, bearing and a bar: angle and length, first paper), renders the 360-degree ring camera,
-and runs the embedded SLAM (``slam=``). ``info`` reports how good the estimate is against
-ground truth that the SLAM never sees.
+and runs the embedded SLAM (``slam=``) on what the robot senses: encoders, bumper (``info["collision"]``;
+the feature SLAM does not trust a bumped step's travel), feature scan and camera. ``info`` reports
+how good the estimate is against ground truth that the SLAM never sees.
 
 ## Action Space
 

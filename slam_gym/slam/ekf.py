@@ -163,8 +163,10 @@ class FeatureEKF:
         return Pf[idx, :, idx, :]
 
     # ------------------------------------------------------------------ prediction
-    def predict(self, u, Q) -> None:
-        """Odometry prediction with increment ``u`` = [dx, dy, dtheta] in the previous pose's frame."""
+    def predict(self, u, Q) -> np.ndarray:
+        """Odometry prediction with increment ``u`` = [dx, dy, dtheta] in the previous pose's frame.
+
+        Returns the process noise G Q G^T (3x3, world frame) it added to the pose covariance."""
         dx, dy, dth = (float(v) for v in np.asarray(u, dtype=float).reshape(3))
         th = float(self.x[2])
         c, s = np.cos(th), np.sin(th)
@@ -174,7 +176,8 @@ class FeatureEKF:
         self.x[1] += s * dx + c * dy
         self.x[2] = wrap_angle_scalar(th + dth)
         P = self.P
-        Ppp = F @ P[:3, :3] @ F.T + G @ np.asarray(Q, dtype=float) @ G.T
+        noise = G @ np.asarray(Q, dtype=float) @ G.T
+        Ppp = F @ P[:3, :3] @ F.T + noise
         P[:3, :3] = 0.5 * (Ppp + Ppp.T)
         if len(self.x) > 3:
             # F = I except its last column, so F @ P[:3, 3:] only adds multiples of the heading row.
@@ -182,6 +185,7 @@ class FeatureEKF:
             Prf[0] += F[0, 2] * Prf[2]
             Prf[1] += F[1, 2] * Prf[2]
             P[3:, :3] = Prf.T
+        return noise
 
     # ------------------------------------------------------------------ observation model
     def predict_observations(self, idx):

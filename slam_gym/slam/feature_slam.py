@@ -6,8 +6,9 @@ Arrays in, arrays out: the environment calls ``FeatureSLAM.step`` once per simul
 odometry increment, its covariance and the scan of feature detections. Nothing here knows the world's
 ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
 
-Per step: predict (with the slip monitor's extra noise) -> if lost: relocation attempt (no map change
-unless it succeeds) -> associate -> kidnap evidence; a suspicious scan is held back (no update, no new features) and kept for relocation;
+Per step: predict (with the bumper's and the slip monitor's extra noise) -> if lost: relocation attempt
+(no map change unless it succeeds) -> associate -> kidnap evidence (a suspicious scan gets a second
+look with wider motion noise); a suspicious scan is held back (no update, no new features) and kept for relocation;
 after ``kidnap_consecutive`` of them the robot is lost -> otherwise batch update -> bar filters and
 freshness -> drop unconfirmed features (clutter) -> forget (only at the memory limit) -> initialise
 new features from observations far from every mapped feature.
@@ -25,8 +26,15 @@ Choices the papers leave open, written down here:
 - Forgotten features are archived for relocation only (``relocation_archive``): a proof resting
   mostly on them is refused, so that a forgotten look-alike place cannot be mistaken for a
   remembered one (``_relocation_index``).
-- Wheel slip: the motion noise grows with the share of the encoders' travel the scans say did not
-  happen (``slip.py``); neither paper models slip, and the simulated Scout slips against walls.
+- Wheel slip: neither paper models it, and the simulated Scout slips against walls. A step with the
+  bumper pressed (``step(bumped=True)``) gets the noise of a travel that may not have happened
+  (``slip.bumped_covariance``); beyond that, the motion noise grows with the share of the encoders'
+  travel the scans say did not happen (``slip.SlipMonitor``).
+- Encoder outliers: a scan that would count as kidnap evidence is associated once more with this
+  step's process noise widened to ``recovery_sigma`` SD (``_second_look``). A turn reading 4 SD off
+  (for Gaussian noise, one step in 16,000) fails every individual gate; without the second look
+  the filter would declare itself lost and relocate onto the pose it already had, a relocation
+  without a kidnap. A real kidnap moves the robot far beyond such a widened gate.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ from .bars import BarMap
 from .ekf import FeatureEKF, block_diag_stack
 from .geometry import observe_points, wrap_angle, wrap_half
 from .memory import FeatureMemory
-from .slip import SlipMonitor
+from .slip import SlipMonitor, bumped_covariance
 from .relocation import (KidnapDetector, MapIndex, RelocationParams, SensorModel, relocate,
                          relocate_known)
 
@@ -122,6 +130,16 @@ class FeatureSLAMConfig:
     slip_smoothing: float = 0.3  # weight of the newest step in the running sums
     slip_min_travel: float = 0.002  # m: shorter steps say too little about slip to be counted
     slip_dead_zone: float = 0.2  # share (beyond two standard errors) below which the encoders are trusted
+    # A step with the bumper pressed (``step(bumped=True)``; ``slip.bumped_covariance``): SD of its
+    # travel as a share of it, and the lever (m, the footprint's radius) of a turn against a wall.
+    # None: a bumped step's encoders are trusted as any other's.
+    bump_slip: float | None = 1.0
+    bump_lever: float = 0.06
+    # A scan that would be suspicious is associated once more with this step's process noise scaled
+    # to this many standard deviations; if that pairing is not suspicious the scan is used with the
+    # widened pose covariance. An encoder reading several SD off turns the estimate enough to fail
+    # every individual gate, which would otherwise read as a kidnap. None: no second look.
+    recovery_sigma: float | None = 4.0
 
     def __post_init__(self):
         choice("association", self.association, ASSOCIATIONS)
@@ -168,6 +186,11 @@ class FeatureSLAMConfig:
         number("slip_smoothing", self.slip_smoothing, 0.0, 1.0, low_open=True)
         number("slip_min_travel", self.slip_min_travel, 0.0, low_open=True)
         number("slip_dead_zone", self.slip_dead_zone, 0.0, 1.0, high_open=True)
+        if self.bump_slip is not None:
+            number("bump_slip", self.bump_slip, 0.0, low_open=True)
+        number("bump_lever", self.bump_lever, 0.0)
+        if self.recovery_sigma is not None:
+            number("recovery_sigma", self.recovery_sigma, 1.0, low_open=True)
         object.__setattr__(self, "relocation_pose_std",
                            _std_triple("relocation_pose_std", self.relocation_pose_std, low_open=True))
 
@@ -260,15 +283,17 @@ class FeatureSLAM:
         return self.ekf.n_features
 
     # ------------------------------------------------------------------ step
-    def step(self, u, Q, z, attrs, R, known_ids=None) -> StepReport:
+    def step(self, u, Q, z, attrs, R, known_ids=None, bumped: bool = False) -> StepReport:
         c = self.config
         self.t += 1
+        if bumped and c.bump_slip is not None:
+            Q = bumped_covariance(np.asarray(u, float).reshape(3), Q, c.bump_slip, c.bump_lever)
         if self.slip is not None:
             prior = self.ekf.x[:3].copy()
-            self.ekf.predict(u, self.slip.inflate(np.asarray(u, float).reshape(3), Q))
+            noise = self.ekf.predict(u, self.slip.inflate(np.asarray(u, float).reshape(3), Q))
             self._motion = (prior, self.ekf.x[:3].copy())
         else:
-            self.ekf.predict(u, Q)
+            noise = self.ekf.predict(u, Q)
         z = np.asarray(z, float).reshape(-1, 2)
         attrs = np.asarray(attrs, float).reshape(-1, 2)
         R = np.asarray(R, float).reshape(2, 2)
@@ -286,11 +311,13 @@ class FeatureSLAM:
         assoc, may_be_new, pred, prepared = self._associate(z, attrs, R, known_ids)
         suspicious = False
         if c.relocation:
-            expected = self._expected(pred[0])
-            hit = np.zeros(self.n_features, bool)
-            hit[assoc[assoc >= 0]] = True
-            n_exp, n_hit = int(expected.sum()), int((expected & hit).sum())
+            n_exp, n_hit = self._hits(assoc, pred)
             suspicious = self.detector.suspicious(m, n_exp, n_hit, int((assoc >= 0).sum()))
+            if suspicious and c.recovery_sigma is not None:
+                second = self._second_look(z, attrs, R, known_ids, noise)
+                if second is not None:
+                    (assoc, may_be_new, pred, prepared), n_exp, n_hit = second
+                    suspicious = False
             if not suspicious:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious):
@@ -304,6 +331,28 @@ class FeatureSLAM:
             return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool), kidnap_suspected=True)
         self._scans = []
         return self._finish(z, attrs, R, assoc, may_be_new, known_ids, pred, prepared)
+
+    def _hits(self, assoc, pred) -> tuple[int, int]:
+        """(features expected in view, how many of them ``assoc`` re-found), the kidnap evidence."""
+        expected = self._expected(pred[0])
+        hit = np.zeros(self.n_features, bool)
+        hit[assoc[assoc >= 0]] = True
+        return int(expected.sum()), int((expected & hit).sum())
+
+    def _second_look(self, z, attrs, R, known_ids, noise):
+        """Associate a suspicious scan again with this step's process noise ``noise`` (3x3) widened to
+        ``recovery_sigma`` standard deviations (added to the pose covariance, as a larger prediction
+        noise would be). Returns (association, n_expected, n_hit) and keeps the widened covariance
+        if that scan is not suspicious; else restores the covariance and returns None."""
+        ekf = self.ekf
+        kept = ekf.P[:3, :3].copy()
+        ekf.P[:3, :3] += (self.config.recovery_sigma ** 2 - 1.0) * noise
+        out = self._associate(z, attrs, R, known_ids)
+        n_exp, n_hit = self._hits(out[0], out[2])
+        if self.detector.suspicious(len(z), n_exp, n_hit, int((out[0] >= 0).sum())):
+            ekf.P[:3, :3] = kept
+            return None
+        return out, n_exp, n_hit
 
     # ------------------------------------------------------------------ association
     def _associate(self, z, attrs, R, known_ids):

@@ -30,6 +30,10 @@ least the slipped share (more while the filter still lags behind). The excess of
 the slip the next prediction expects: (gain * excess * d)^2 along the travel and a quarter of it
 across (sliding along a wall moves the body sideways too) are added to the increment covariance.
 A kidnap does not feed it: a suspicious scan is held back and makes no update.
+
+The monitor sees slip only after the scans have taken some travel back. A Scout knows sooner when
+its bumper is pressed: ``bumped_covariance`` then treats the step's travel as largely unknown, since
+a wall takes the component into it, slides the body along it and, in a corner, stops the turn too.
 """
 
 from __future__ import annotations
@@ -37,6 +41,28 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+
+def _add_travel_noise(Q, ax: float, ay: float, var_along: float, var_across: float) -> np.ndarray:
+    """A copy of the increment covariance ``Q`` with variances added along the unit direction
+    (ax, ay) and across it (previous robot frame)."""
+    Q = np.array(Q, dtype=float)
+    Q[:2, :2] += var_along * np.array([[ax * ax, ax * ay], [ax * ay, ay * ay]])
+    Q[:2, :2] += var_across * np.array([[ay * ay, -ax * ay], [-ax * ay, ax * ax]])
+    return Q
+
+
+def bumped_covariance(u, Q, share: float, lever: float) -> np.ndarray:
+    """The increment covariance ``Q`` of increment ``u`` = [dx, dy, dtheta] for a step with the bumper
+    pressed: translation SD ``share * (d + lever * |dtheta|)`` in every direction (the wall's normal
+    is unknown; a turn against it pushes the body off by up to the footprint's radius ``lever``
+    times the angle) and heading SD ``share * |dtheta|``."""
+    dx, dy, dtheta = float(u[0]), float(u[1]), float(u[2])
+    turn = abs(dtheta)
+    var = (share * (math.hypot(dx, dy) + lever * turn)) ** 2
+    Q = _add_travel_noise(Q, 1.0, 0.0, var, var)
+    Q[2, 2] += (share * turn) ** 2
+    return Q
 
 
 class SlipMonitor:
@@ -75,11 +101,7 @@ class SlipMonitor:
         if excess <= 0.0 or d < self.min_travel:
             return Q
         var = (self.gain * excess * d) ** 2
-        ax, ay = dx / d, dy / d
-        Q = np.array(Q, dtype=float)
-        Q[:2, :2] += var * np.array([[ax * ax, ax * ay], [ax * ay, ay * ay]])
-        Q[:2, :2] += 0.25 * var * np.array([[ay * ay, -ax * ay], [-ax * ay, ax * ax]])
-        return Q
+        return _add_travel_noise(Q, dx / d, dy / d, var, 0.25 * var)
 
     def observe(self, travel: float, offset_along: float, offset_var: float) -> None:
         """One step: its odometric ``travel`` d (m), and the pose offset the scan implies along the
