@@ -213,7 +213,8 @@ def test_forgotten_features_are_archived_for_relocation_only():
     index = slam._relocation_index()
     n = slam.n_features
     np.testing.assert_array_equal(index.means[:n], ekf.feature_means)
-    np.testing.assert_array_equal(index.P_ff[:2 * n, :2 * n], ekf.P[3:, 3:])
+    assert index.n_joint == n
+    np.testing.assert_array_equal(index.P_ff, ekf.P[3:, 3:])
     extra = index.means[n:]
     d = np.min(np.linalg.norm(extra[:, None] - ekf.feature_means[None], axis=2), axis=1)
     assert len(extra) > 0 and np.all(d > cfg.relocation_merge_radius)
@@ -222,11 +223,15 @@ def test_forgotten_features_are_archived_for_relocation_only():
     np.testing.assert_array_equal(extra, means[far])
     np.testing.assert_array_equal(index.covs[n:], covs[far])
     np.testing.assert_array_equal(index.bar_length[n:], bars[far, 2])
-    assert not index.P_ff[:2 * n, 2 * n:].any()
+    # Archived features are correlated with nothing: a joint covariance over live and archived
+    # features has the filter's blocks, the archive's own 2x2 blocks, and zeros between.
     g = len(extra)
-    off = index.P_ff[2 * n:, 2 * n:].reshape(g, 2, g, 2).copy()
-    off[np.arange(g), :, np.arange(g), :] = 0.0
-    assert not off.any()
+    sel = np.array([0, 1, n, n + g - 1])
+    J = index.joint_cov(sel).reshape(4, 2, 4, 2)
+    np.testing.assert_array_equal(J[:2, :, :2, :].reshape(4, 4), ekf.P[3:7, 3:7])
+    np.testing.assert_array_equal(J[2, :, 2, :], covs[far][0])
+    np.testing.assert_array_equal(J[3, :, 3, :], covs[far][-1])
+    assert not J[:2, :, 2:, :].any() and not J[2, :, 3, :].any()
     # Without an archive nothing is kept and the index is the live map.
     slam = FeatureSLAM(FeatureSLAMConfig(**{**cfg.__dict__, "relocation_archive": 0}), np.random.default_rng(33))
     slam.reset(w.start_pose())

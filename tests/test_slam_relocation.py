@@ -166,6 +166,39 @@ def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
 
 
 # ------------------------------------------------------------------ the relocate() function itself
+def test_map_index_with_uncorrelated_extra_features_is_the_dense_index():
+    """The archive's features come as 2x2 covariances of their own; the index's pair distances, their
+    variances and the joint covariances it hands the proof are those of the dense block-diagonal
+    covariance, and those of ``point_distance_var`` pair by pair."""
+    from slam_gym.slam.association import point_distance_var
+    from slam_gym.slam.ekf import block_diag_stack
+
+    rng = np.random.default_rng(1)
+    k, g = 30, 20
+    n = k + g
+    means = rng.uniform(0, 10, (n, 2))
+    A = 0.01 * rng.normal(size=(2 * k, 2 * k))
+    P_live = A @ A.T + 1e-4 * np.eye(2 * k)
+    B = 0.01 * rng.normal(size=(g, 2, 2))
+    extra = B @ B.transpose(0, 2, 1) + 1e-4 * np.eye(2)
+    P = np.zeros((2 * n, 2 * n))
+    P[:2 * k, :2 * k] = P_live
+    P[2 * k:, 2 * k:] = block_diag_stack(extra)
+    bars = [rng.uniform(0, 1, n) for _ in range(4)]
+    dense, split = MapIndex(means, P, *bars), MapIndex(means, P_live, *bars, extra_covs=extra)
+    P4 = P.reshape(n, 2, n, 2)
+    covs = P4[np.arange(n), :, np.arange(n), :]
+    D, Dvar = point_distance_var(means[:, None], means[None], covs[:, None], covs[None], P4.transpose(0, 2, 1, 3))
+    sel = np.sort(rng.choice(n, 12, replace=False))
+    rows = np.stack([2 * sel, 2 * sel + 1], axis=1).ravel()
+    for index in (dense, split):
+        np.testing.assert_allclose(index.D, D, rtol=1e-12)
+        np.testing.assert_allclose(index.Dvar, Dvar, rtol=1e-9, atol=1e-15)
+        np.testing.assert_array_equal(index.covs, covs)
+        np.testing.assert_array_equal(index.joint_cov(sel), P[np.ix_(rows, rows)])
+    assert split.P_ff.shape == (2 * k, 2 * k)
+
+
 def synthetic_map(rng, n=140, extent=15.0):
     means = rng.uniform(-extent, extent, (n, 2))
     P = np.kron(np.eye(n), np.diag([0.02**2, 0.02**2]))

@@ -49,7 +49,7 @@ from ..validation import choice, flag, integer, number, optional_integer
 from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, jcbb, jcbb_few_nulls,
                           joint_gates, known_association, nearest_neighbour, unary_test)
 from .bars import BarMap
-from .ekf import FeatureEKF, block_diag_stack
+from .ekf import FeatureEKF
 from .geometry import observe_points, wrap_angle, wrap_half
 from .memory import FeatureMemory
 from .slip import SlipMonitor, bumped_covariance
@@ -121,8 +121,8 @@ class FeatureSLAMConfig:
     # Forgotten features kept (positions, marginal covariances, bars; not in the filter's state) for
     # relocation only: without them a place whose features were forgotten can only be matched to a
     # look-alike place still in the map; with them that match is refused. None or 0: the live map alone.
-    # (While lost, relocation builds a dense index over live + archived features: with 200 live and
-    # 500 archived that is ~0.15 s and ~30 MB once per loss of track.)
+    # (While lost, relocation indexes the distances of every live and archived feature pair once per
+    # loss of track: with 140 live and 500 archived features that is ~30 ms and ~20 MB.)
     relocation_archive: int | None = 500
     # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
     # been taking back; the motion noise grows with it. None: trust the encoders as they are.
@@ -593,13 +593,10 @@ class FeatureSLAM:
             means, covs, bars = means[far], covs[far], bars[far]
         elif self.config.association == "known":  # relocation fits the identified live features only
             means, covs, bars = means[:0], covs[:0], bars[:0]
-        n = ekf.n_features
-        P = np.zeros((2 * (n + len(means)),) * 2)
-        P[:2 * n, :2 * n] = ekf.P[3:, 3:]
-        P[2 * n:, 2 * n:] = block_diag_stack(covs)
-        return MapIndex(np.concatenate([ekf.feature_means, means]), P,
+        return MapIndex(np.concatenate([ekf.feature_means, means]), ekf.P[3:, 3:].copy(),
                         np.concatenate([b.angle, bars[:, 0]]), np.concatenate([b.angle_var, bars[:, 1]]),
-                        np.concatenate([b.length, bars[:, 2]]), np.concatenate([b.length_var, bars[:, 3]]))
+                        np.concatenate([b.length, bars[:, 2]]), np.concatenate([b.length_var, bars[:, 3]]),
+                        extra_covs=covs)
 
     # ------------------------------------------------------------------ map maintenance
     def _after_update(self, assoc, z, attrs):

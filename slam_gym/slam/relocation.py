@@ -66,27 +66,67 @@ class RelocationResult:
 
 
 class MapIndex:
-    """Pose-free view of the map, built once and reused while the robot is lost (the map is frozen)."""
+    """Pose-free view of the map, built once and reused while the robot is lost (the map is frozen).
 
-    def __init__(self, means, P_ff, bar_angle, bar_angle_var, bar_length, bar_length_var):
+    ``P_ff`` (2k x 2k) is the joint covariance of the first k features (the filter's); the other
+    n - k, if ``extra_covs`` ((n - k, 2, 2)) is given, are uncorrelated with everything (the archive
+    of forgotten features): only their own 2x2 blocks are stored, so the index costs O(n^2) scalars
+    (the pairwise distances ``D`` and their variances ``Dvar``), not a dense (2n)^2 covariance.
+    """
+
+    def __init__(self, means, P_ff, bar_angle, bar_angle_var, bar_length, bar_length_var, extra_covs=None):
         self.means = np.asarray(means, float).reshape(-1, 2)
         n = len(self.means)
-        self.P_ff = np.asarray(P_ff, float).reshape(2 * n, 2 * n)
+        extra = np.zeros((0, 2, 2)) if extra_covs is None else np.asarray(extra_covs, float).reshape(-1, 2, 2)
+        k = n - len(extra)
+        self.n_joint = k
+        self.P_ff = np.asarray(P_ff, float).reshape(2 * k, 2 * k)
         self.bar_angle = np.asarray(bar_angle, float)
         self.bar_angle_var = np.asarray(bar_angle_var, float)
         self.bar_length = np.asarray(bar_length, float)
         self.bar_length_var = np.asarray(bar_length_var, float)
-        P4 = self.P_ff.reshape(n, 2, n, 2)
-        ar = np.arange(n)
-        self.covs = P4[ar, :, ar, :]
+        P4 = self.P_ff.reshape(k, 2, k, 2)
+        ar = np.arange(k)
+        self.covs = np.concatenate([P4[ar, :, ar, :], extra])
         self.pos_var = 0.5 * np.trace(self.covs, axis1=1, axis2=2)
         self.tree = cKDTree(self.means) if n else None
-        if n:
-            Pjl = P4.transpose(0, 2, 1, 3)  # (n, n, 2, 2) cross blocks
-            self.D, self.Dvar = point_distance_var(self.means[:, None, :], self.means[None, :, :],
-                                                   self.covs[:, None], self.covs[None, :], Pjl)
-        else:
-            self.D = self.Dvar = np.zeros((0, 0))
+        self.D, self.Dvar = self._distances(P4) if n else (np.zeros((0, 0)), np.zeros((0, 0)))
+
+    def _distances(self, P4):
+        """Distance of every feature pair and its first-order variance u^T (C_j + C_l - C_jl - C_lj) u
+        (u the unit vector between them; ``association.point_distance_var``), entry by entry in
+        (n, n) arrays: no (n, n, 2, 2) stack of cross blocks is formed."""
+        d = self.means[None, :, :] - self.means[:, None, :]
+        r = np.sqrt(np.maximum(np.einsum("jli,jli->jl", d, d), 1e-18))
+        u0, u1 = d[..., 0] / r, d[..., 1] / r
+        uu00, uu01, uu11 = u0 * u0, 2.0 * u0 * u1, u1 * u1
+
+        def quad(c00, c01, c11):
+            return uu00 * c00 + uu01 * c01 + uu11 * c11
+
+        C = self.covs
+        own = quad(C[:, None, 0, 0], C[:, None, 0, 1], C[:, None, 1, 1])
+        var = own + own.T  # u is odd in (j, l), so u^T C u is the same for both orders
+        k = self.n_joint
+        if k:
+            # u^T C_jl u = u^T C_lj u: the cross term counts twice.
+            var[:k, :k] -= 2.0 * (uu00[:k, :k] * P4[:, 0, :, 0] + 0.5 * uu01[:k, :k] * (P4[:, 0, :, 1] + P4[:, 1, :, 0])
+                                  + uu11[:k, :k] * P4[:, 1, :, 1])
+        return r, var
+
+    def joint_cov(self, idx) -> np.ndarray:
+        """Joint covariance (2c x 2c) of features ``idx`` (c,)."""
+        idx = np.asarray(idx, dtype=np.intp)
+        c = len(idx)
+        out = np.zeros((c, 2, c, 2))
+        joint = np.flatnonzero(idx < self.n_joint)
+        if len(joint):
+            rows = np.stack([2 * idx[joint], 2 * idx[joint] + 1], axis=1).ravel()
+            block = self.P_ff[np.ix_(rows, rows)].reshape(len(joint), 2, len(joint), 2)
+            out[np.ix_(joint, [0, 1], joint, [0, 1])] = block
+        rest = np.flatnonzero(idx >= self.n_joint)
+        out[rest, :, rest, :] = self.covs[idx[rest]]
+        return out.reshape(2 * c, 2 * c)
 
     def __len__(self) -> int:
         return len(self.means)
@@ -109,8 +149,7 @@ def prove(pose, z, attrs, R, index: MapIndex, sensor: SensorModel, params: Reloc
     zhat, Hr, Hf = observe_points(pose, index.means[near])
     c = len(near)
     Hr2 = Hr.reshape(2 * c, 3)
-    rows = np.stack([2 * near, 2 * near + 1], axis=1).ravel()
-    Pf = index.P_ff[np.ix_(rows, rows)].reshape(c, 2, c, 2)
+    Pf = index.joint_cov(near).reshape(c, 2, c, 2)
     # H_f P_ff H_f^T block by block (H_f is block diagonal), plus the pose term.
     S = Hr2 @ P_h @ Hr2.T + np.einsum("aij,ajbk,blk->aibl", Hf, Pf, Hf).reshape(2 * c, 2 * c)
     S = 0.5 * (S + S.T)
