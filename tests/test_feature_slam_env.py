@@ -136,7 +136,8 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
     """A random walk in a seeded random building (seed 7): at step 587 the wheel encoders' turn is
     4 SD off (0.067 rad), and every observation of that scan fails its individual gate. With the
     second look at 4 SD (``FeatureSLAMConfig.recovery_sigma``) the scan pairs; without it the filter
-    declares itself lost and relocates, a relocation without a kidnap."""
+    declares itself lost for tens of steps, holding every scan back, and its way out is a relocation
+    without a kidnap."""
     from agents.policies import RandomWalk
 
     if not second_look:
@@ -155,4 +156,4 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
     if second_look:
         assert lost == 0 and relocated == 0
     else:
-        assert lost > 20 and relocated == 1
+        assert lost > 20

@@ -111,7 +111,7 @@ class FeatureSLAMConfig:
     relocation_max_hypotheses: int = 3000
     relocation_min_support: int = 5
     relocation_min_inlier_fraction: float = 0.6
-    relocation_ambiguity_margin: int = 2
+    relocation_ambiguity_margin: int = 3  # ``RelocationParams.ambiguity_margin``
     relocation_pose_std: tuple = (0.3, 0.3, 0.15)
     # Relocation proves hypotheses on the last few held-back scans merged by odometry (1 = the current
     # scan only, as in the paper): a small robot's scan holds few features, and more of them make a

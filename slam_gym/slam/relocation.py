@@ -35,7 +35,9 @@ class RelocationParams:
     min_pair_distance: float = 0.3  # m: closer observation pairs give a badly conditioned heading
     min_support: int = 5
     min_inlier_fraction: float = 0.6
-    ambiguity_margin: int = 2
+    # Pairings the best proof must have beyond the best one at another pose. 2 let a look-alike
+    # corridor leg win over a half-forgotten true one (memory limit 80: 3 wrong in 120 kidnaps, 1 with 3).
+    ambiguity_margin: int = 3
     n_refine: int = 48  # best cheap-scored hypotheses refitted and re-scored
     n_proofs: int = 6  # best distinct refined hypotheses proved by JCBB
     pose_std: tuple = (0.3, 0.3, 0.15)  # loose pose covariance given to the filter on reset
