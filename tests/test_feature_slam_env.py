@@ -157,3 +157,28 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
         assert lost == 0 and relocated == 0
     else:
         assert lost > 20
+
+
+def test_losing_track_in_a_forgotten_room_is_no_relocation():
+    """The office tour with a limit of 60 (seed 2): the room north of the corridor's west leg has
+    been forgotten, and at its doorway (step 2688) the corridor's features drop out of view while
+    nothing in the room is in the map, which reads as a kidnap. The filter holds its map, dead
+    reckons through the room and, back in the corridor, is found where it believed it was (the
+    proof of its own pose): a loss of track, not a relocation."""
+    from agents.routes import OFFICE_TOUR
+
+    env = gym.make("ScoutSLAM-v0", max_episode_steps=10_000, observation_keys=("pose_estimate",),
+                   memory_limit=60, freshness_probability=0.5)
+    policy = PlanFollower(OFFICE_TOUR, pose_source="truth", loop=False)
+    obs, info = env.reset(seed=2)
+    slam = env.unwrapped._estimator._slam
+    lost_steps, relocated, worst = [], 0, 0.0
+    while not policy.done:
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+        if slam.lost:
+            lost_steps.append(slam.t)
+        relocated += info["relocalized"]
+        worst = max(worst, info["pose_error"])
+    env.close()
+    assert lost_steps and 2680 <= lost_steps[0] <= 2700 and len(lost_steps) > 50
+    assert relocated == 0 and worst < 0.2

@@ -127,9 +127,12 @@ def test_an_encoder_outlier_is_a_second_look_not_a_kidnap(second_look):
         assert all(r.n_paired == 0 for r in reports[199:207]) and min(abs(e[2]) for e in errors[199:207]) > 0.1
 
 
-def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
-    """Kidnapped into a region the map has never seen: the filter must notice, stay lost without
-    updating the map, and relocate once carried back to the mapped loop."""
+@pytest.mark.parametrize("back", ["where it left", "elsewhere"])
+def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map(back):
+    """Kidnapped into a region the map has never seen: the filter must notice and stay lost without
+    updating the map. Carried back to where it left (where dead reckoning also puts it, as after a
+    walk through a room the map does not hold), it finds itself there and reports no relocation:
+    nothing moved. Carried back to another part of the loop, it relocates once."""
     rng = np.random.default_rng(7)
     loop = SynthWorld(rng, n_features=60).features
     far = np.random.default_rng(8).uniform(-6, 6, (60, 2)) + [40.0, 0.0]
@@ -147,6 +150,9 @@ def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
             pose = pose + [40.0, 0.0, 0.0]  # same motion, in the unmapped region
         if t == 400:
             pose = pose - [40.0, 0.0, 0.0]  # carried back
+            if back == "elsewhere":  # a quarter of the loop further on
+                a = np.arctan2(pose[1], pose[0]) + np.pi / 2
+                pose = np.array([w.radius * np.cos(a), w.radius * np.sin(a), wrap_angle(a + np.pi / 2)])
         z, a, ids = w.scan(pose)
         rep = slam.step(u, Q, z, a, w.R)
         if rep.lost and snapshot is None:
@@ -157,11 +163,13 @@ def test_lost_in_unmapped_area_never_relocates_and_never_touches_the_map():
             np.testing.assert_array_equal(slam.handles, snapshot[2])
         events.append((t, rep.lost, rep.relocalized, pose.copy(), rep.pose.copy()))
     lost_steps = [t for t, lost, *_ in events if lost]
-    reloc = [(t, tp, ep) for t, _, r, tp, ep in events if r]
+    reloc = [t for t, _, r, _, _ in events if r]
     assert lost_steps and 280 <= lost_steps[0] <= 290
-    assert all(t < 400 + 10 for t in lost_steps)
-    assert len(reloc) == 1 and 400 <= reloc[0][0] <= 410
-    e = pose_error(reloc[0][1], reloc[0][2])
+    found = max(lost_steps) + 1
+    assert 400 <= found <= 410
+    assert reloc == ([] if back == "where it left" else [found])
+    true, est = events[found - 1][3], events[found - 1][4]
+    e = pose_error(true, est)
     assert np.hypot(e[0], e[1]) < 0.15
 
 
@@ -243,6 +251,28 @@ def test_relocate_finds_the_pose_anywhere_in_a_140_feature_map(bars):
             assert np.all(res.assoc[paired] == truth[paired])
             ok += 1
     assert ok >= 8
+
+
+def test_relocate_proves_the_filters_own_pose_beside_its_guesses():
+    """With no usable guess (every observation pair closer than ``min_pair_distance``), only the
+    prior the filter passes in is proved: near the truth it is found and refined; far off, nothing is."""
+    rng = np.random.default_rng(24)
+    means, P, angle, length = synthetic_map(rng)
+    R = np.diag([0.03**2, 0.02**2])
+    index = MapIndex(means, P, angle, np.full(len(means), 1e-4), length, np.full(len(means), 1e-4))
+    sensor = SensorModel(*DISTINCT, 0.05, 4.0)
+    pose = np.array([2.0, -1.0, 0.4])
+    z, a, truth = scan_map(rng, pose, means, angle, length, R, DISTINCT)
+    params = RelocationParams(min_pair_distance=100.0)
+    assert not relocate(z, a, R, index, sensor, params, np.random.default_rng(0)).success
+    res = relocate(z, a, R, index, sensor, params, np.random.default_rng(0), prior=pose + [0.08, -0.05, 0.03])
+    assert res.success and res.n_hypotheses == 0
+    e = pose_error(pose, res.pose)
+    assert np.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < 0.02
+    paired = res.assoc >= 0
+    assert np.all(res.assoc[paired] == truth[paired])
+    far = relocate(z, a, R, index, sensor, params, np.random.default_rng(0), prior=pose + [3.0, 0.0, 0.0])
+    assert not far.success
 
 
 def test_relocate_refuses_an_ambiguous_symmetric_map():

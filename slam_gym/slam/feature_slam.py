@@ -23,6 +23,11 @@ Choices the papers leave open, written down here:
   never exceeded, new features are refused when nothing is eligible to forget).
 - Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
   to the identified features (the paper's remark that ids make relocation trivial).
+- A loss of track is not always a kidnap: at a doorway into a room the map does not hold (never
+  mapped, or forgotten), the expected features drop out of view and nothing new pairs. Relocation
+  therefore also proves the filter's own dead-reckoned pose, and a proof that lands where the filter
+  believed it was ends the loss without a relocation (``StepReport.relocalized`` stays False: nothing
+  moved); the filter keeps its pose and correlations.
 - Forgotten features are archived for relocation only (``relocation_archive``): a proof resting
   mostly on them is refused, so that a forgotten look-alike place cannot be mistaken for a
   remembered one (``_relocation_index``).
@@ -268,7 +273,6 @@ class FeatureSLAM:
         self.next_handle = 0
         self.t = 0
         self.lost = False
-        self._lost_since = 0
         self._index: MapIndex | None = None
         self._scans: list = []  # scans held back while suspicious or lost, for multi-scan relocation
         # Archive of forgotten features: means (g, 2), covs (g, 2, 2), bars (g, 4) angle, var, length, var.
@@ -322,7 +326,6 @@ class FeatureSLAM:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious):
                 self.lost = True
-                self._lost_since = self.t
                 self._index = None
                 return self._try_relocate(z, attrs, R, known_ids)
         if suspicious:
@@ -520,23 +523,22 @@ class FeatureSLAM:
         else:
             self._buffer_scan(z, attrs)
             z_acc, a_acc = self._accumulated_scan()
-            res = relocate(z_acc, a_acc, R, self._index, self.sensor, self.reloc_params, self.rng)
+            res = relocate(z_acc, a_acc, R, self._index, self.sensor, self.reloc_params, self.rng,
+                           prior=self.ekf.x[:3].copy())
         if not res.success or self._mostly_archived(res.assoc):
             return self._report(none, np.zeros(m, bool), lost=True)
-        # A proof found within a few scans of losing track that lands where the filter already
-        # believed it was (within both uncertainties) was a false alarm, e.g. a map thinned by
-        # forgetting: keep the filter, with its pose-map correlations, and report no relocation.
-        # (A long loss ending where dead reckoning says, a kidnap and a return, still counts.)
-        # The proof's own uncertainty is that of its least-squares fit (``proof_pose_std``), not
+        # A proof that lands where the filter already believed it was (within both uncertainties)
+        # ends a loss of track that needed no relocation: a false alarm (a map thinned by
+        # forgetting), or a walk through a room the map does not hold, found again by dead
+        # reckoning. Keep the filter, with its pose-map correlations, and report no relocation:
+        # nothing moved. The proof's own uncertainty is that of its least-squares fit (``proof_pose_std``), not
         # the loose covariance the filter restarts with: against that one, a short kidnap (half a
         # metre, a quarter radian) passed for a false alarm and the filter kept the wrong pose.
         prior, prior_cov = self.ekf.x[:3].copy(), self.ekf.P[:3, :3]
         d = res.pose - prior
         d[2] = wrap_angle(d[2])
         proof_cov = np.diag(np.square(self.reloc_params.proof_pose_std))
-        consistent = float(d @ np.linalg.solve(prior_cov + proof_cov, d)) <= self._false_alarm_gate
-        brief = self.t - self._lost_since <= self.config.kidnap_consecutive + self.config.relocation_scans
-        moved = not (consistent and brief)
+        moved = float(d @ np.linalg.solve(prior_cov + proof_cov, d)) > self._false_alarm_gate
         if moved:
             self.ekf.reset_pose(res.pose, res.pose_cov)
             if self.slip is not None:

@@ -168,25 +168,15 @@ def prove(pose, z, attrs, R, index: MapIndex, sensor: SensorModel, params: Reloc
     return assoc, res.n_pairs
 
 
-def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: RelocationParams,
-             rng: np.random.Generator) -> RelocationResult:
-    """One guess-and-proof attempt on one scan. Never touches the map."""
-    z = np.asarray(z, float).reshape(-1, 2)
-    attrs = np.asarray(attrs, float).reshape(-1, 2)
-    m, n = len(z), len(index)
-    need = max(params.min_support, 2)
-    if m < need or n < need:
-        return _fail(m)
-    R = np.asarray(R, float)
-    pts, J = polar_to_local(z)
-    C_obs = J @ R @ J.transpose(0, 2, 1)
-    var_obs = 0.5 * np.trace(C_obs, axis1=1, axis2=2)
-    # Unary test that needs no pose: the bar length.
-    s_l = sensor.sigma_bar_length**2 + index.bar_length_var[None, :]
-    len_ok = (attrs[:, 1:2] - index.bar_length[None, :]) ** 2 / s_l <= chi2_threshold(params.confidence, 1)
+def _guesses(pts, C_obs, var_obs, attrs, len_ok, index: MapIndex, sensor: SensorModel, params: RelocationParams,
+             rng: np.random.Generator, need: int) -> tuple[list, int]:
+    """The guess stage of ``relocate``: poses from random observation pairs matched to map feature
+    pairs (bar length, pairwise distance, bar angles), scored cheaply on all observations, the best
+    refitted and re-scored; returns up to ``n_proofs`` distinct poses to prove, and the number of
+    hypotheses formed."""
+    m, n = len(pts), len(index)
     thr1 = chi2_threshold(params.confidence, 1)
     gate2 = chi2_threshold(params.confidence, 2)
-
     # ---------------- guess
     guess = rng.choice(m, size=min(params.sample_size, m), replace=False)
     pairs = [(i, k) for a, i in enumerate(guess) for k in guess[a + 1:]
@@ -226,7 +216,7 @@ def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: Relocati
         st_l.append(vpt / 4.0)
         mid_l.append(np.broadcast_to(mid_o, (len(j), 2)))
     if not th_l:
-        return _fail(m)
+        return [], 0
     th = np.concatenate(th_l)
     t = np.concatenate(t_l)
     vth = np.concatenate(sth_l)
@@ -270,9 +260,41 @@ def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: Relocati
     for sup, pose in refined:
         if sup < need or len(chosen) >= params.n_proofs:
             break
-        if any(np.hypot(*(pose[:2] - q[:2])) < 0.5 and abs(wrap_angle(pose[2] - q[2])) < 0.3 for q in chosen):
+        if any(_near(pose, q) for q in chosen):
             continue
         chosen.append(pose)
+    return chosen, n_hyp
+
+
+def _near(a, b) -> bool:
+    """Two poses are one place: within 0.5 m and 0.3 rad."""
+    return bool(np.hypot(*(a[:2] - b[:2])) < 0.5 and abs(wrap_angle(a[2] - b[2])) < 0.3)
+
+
+def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: RelocationParams,
+             rng: np.random.Generator, prior=None) -> RelocationResult:
+    """One guess-and-proof attempt on one scan. Never touches the map.
+
+    ``prior`` (optional pose): the filter's own dead-reckoned belief, proved alongside the sampled
+    guesses. A robot that lost track without being moved (through a doorway into a room its map does
+    not hold) is then found where it believes it is as soon as it sees mapped features again, and a
+    look-alike elsewhere has to beat that place by the ambiguity margin."""
+    z = np.asarray(z, float).reshape(-1, 2)
+    attrs = np.asarray(attrs, float).reshape(-1, 2)
+    m, n = len(z), len(index)
+    need = max(params.min_support, 2)
+    if m < need or n < need:
+        return _fail(m)
+    R = np.asarray(R, float)
+    pts, J = polar_to_local(z)
+    C_obs = J @ R @ J.transpose(0, 2, 1)
+    var_obs = 0.5 * np.trace(C_obs, axis1=1, axis2=2)
+    # Unary test that needs no pose: the bar length.
+    s_l = sensor.sigma_bar_length**2 + index.bar_length_var[None, :]
+    len_ok = (attrs[:, 1:2] - index.bar_length[None, :]) ** 2 / s_l <= chi2_threshold(params.confidence, 1)
+    chosen, n_hyp = _guesses(pts, C_obs, var_obs, attrs, len_ok, index, sensor, params, rng, need)
+    if prior is not None and not any(_near(prior, q) for q in chosen):
+        chosen.append(np.asarray(prior, float))
     proved = []
     for pose in chosen:
         assoc, sup = prove(pose, z, attrs, R, index, sensor, params)
@@ -287,7 +309,7 @@ def relocate(z, attrs, R, index: MapIndex, sensor: SensorModel, params: Relocati
     best_sup, best_pose, best_assoc = proved[0]
     second = 0
     for sup, pose, _ in proved[1:]:
-        if np.hypot(*(pose[:2] - best_pose[:2])) > 0.5 or abs(wrap_angle(pose[2] - best_pose[2])) > 0.3:
+        if not _near(pose, best_pose):
             second = max(second, sup)
     ok = (best_sup >= need and best_sup >= params.min_inlier_fraction * m
           and best_sup - second >= params.ambiguity_margin)
