@@ -155,6 +155,16 @@ def bench_association_and_relocation(sizes, reps):
             out.append((float(np.median(ts)), ok / reps))
         print(f"{n:5d} {m:4d} | {1e3 * row['jcbb']:7.2f} {1e3 * row['nn']:7.2f} | {1e3 * t_idx:7.2f} "
               f"{1e3 * out[0][0]:14.2f} {out[0][1]:4.0%} {1e3 * out[1][0]:13.2f} {out[1][1]:4.0%}")
+    # While lost, the index also holds the archive of forgotten features (FeatureSLAMConfig's default
+    # relocation_archive of 500), each with its own 2x2 covariance.
+    live, archived = 140, 500
+    rng = np.random.default_rng(live + archived)
+    _, means, angle, length = world(rng, live + archived)
+    P_live = np.kron(np.eye(live), np.diag([0.02**2, 0.02**2]))
+    extra = np.tile(np.diag([0.03**2, 0.03**2]), (archived, 1, 1))
+    t_arch = med_time(lambda: MapIndex(means, P_live, angle, np.full(live + archived, 1e-4), length,
+                                       np.full(live + archived, 1e-4), extra_covs=extra), max(3, reps // 5))
+    print(f"index over {live} live + {archived} archived features: {1e3 * t_arch:.1f} ms")
 
 
 def main():

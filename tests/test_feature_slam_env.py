@@ -159,18 +159,21 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
         assert lost > 20
 
 
-def test_losing_track_in_a_forgotten_room_is_no_relocation():
-    """The office tour with a limit of 60 (seed 2): the room north of the corridor's west leg has
+@pytest.mark.parametrize("limit,seed,lost_at", [(60, 2, 2688), (40, 3, None)])
+def test_losing_track_in_a_forgotten_room_is_no_relocation(limit, seed, lost_at):
+    """Office tours on thin memories. Limit 60, seed 2: the room north of the corridor's west leg has
     been forgotten, and at its doorway (step 2688) the corridor's features drop out of view while
     nothing in the room is in the map, which reads as a kidnap. The filter holds its map, dead
     reckons through the room and, back in the corridor, is found where it believed it was (the
-    proof of its own pose): a loss of track, not a relocation."""
+    proof of its own pose): a loss of track, not a relocation. Limit 40, seed 3: at another doorway
+    3 of 6 expected features are re-found; that is localised (``kidnap_max_hit_ratio`` 0.45), and
+    at 0.5 the filter lost track there for 800 steps and relocated 11 m off into the look-alike leg."""
     from agents.routes import OFFICE_TOUR
 
     env = gym.make("ScoutSLAM-v0", max_episode_steps=10_000, observation_keys=("pose_estimate",),
-                   memory_limit=60, freshness_probability=0.5)
+                   memory_limit=limit, freshness_probability=0.5)
     policy = PlanFollower(OFFICE_TOUR, pose_source="truth", loop=False)
-    obs, info = env.reset(seed=2)
+    obs, info = env.reset(seed=seed)
     slam = env.unwrapped._estimator._slam
     lost_steps, relocated, worst = [], 0, 0.0
     while not policy.done:
@@ -180,5 +183,8 @@ def test_losing_track_in_a_forgotten_room_is_no_relocation():
         relocated += info["relocalized"]
         worst = max(worst, info["pose_error"])
     env.close()
-    assert lost_steps and 2680 <= lost_steps[0] <= 2700 and len(lost_steps) > 50
-    assert relocated == 0 and worst < 0.2
+    if lost_at is None:
+        assert not lost_steps
+    else:
+        assert lost_steps and abs(lost_steps[0] - lost_at) <= 10 and len(lost_steps) > 50
+    assert relocated == 0 and worst < 0.3

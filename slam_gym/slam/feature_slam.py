@@ -107,7 +107,10 @@ class FeatureSLAMConfig:
     relocation: bool = True
     kidnap_min_observations: int = 3
     kidnap_min_expected: int = 3
-    kidnap_max_hit_ratio: float = 0.5
+    # A scan pairing more than this share of the features it expects is localised, however improbable
+    # its misses: at a doorway the corridor's features drop out of view (3 of 6 re-found at one on a
+    # limit-40 tour, which at 0.5 read as a kidnap).
+    kidnap_max_hit_ratio: float = 0.45
     kidnap_consecutive: int = 3
     kidnap_recent_scans: int = 5
     kidnap_alpha: float = 0.01  # binomial tail probability of so few re-detections that counts as suspicious

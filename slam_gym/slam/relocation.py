@@ -346,7 +346,7 @@ class KidnapDetector:
     caller holds map updates meanwhile).
     """
 
-    def __init__(self, min_observations: int = 3, min_expected: int = 3, max_hit_ratio: float = 0.5,
+    def __init__(self, min_observations: int = 3, min_expected: int = 3, max_hit_ratio: float = 0.45,
                  consecutive: int = 3, alpha: float = 0.01, prior_rate: float = 0.8, memory: float = 0.98):
         self.min_observations = min_observations
         self.min_expected = min_expected
