@@ -131,6 +131,23 @@ def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(feature_slam_settings
         assert np.hypot(row["error_x"], row["error_y"]) > 5.0
 
 
+@pytest.mark.parametrize("slack,outcome", [(0.1, "relocated"), (0.0, "wrong")])
+def test_a_half_forgotten_place_still_rivals_its_live_look_alike(feature_slam_settings, slack, outcome):
+    """Seed 8, third kidnap, limit 80: set down in the east leg, whose features are mostly archived,
+    with the west leg still live. Archived estimates are no longer corrected, so their place proves
+    fewer pairings than the live look-alike (5-7 against 8) until the margin is met and the robot is
+    put 10 m off. With ``relocation_archive_std`` = 0.1 m of slack the true place keeps up: the
+    look-alike never wins, and the robot is relocated where it is."""
+    from agents import relocation_trials
+
+    feature_slam_settings(relocation_archive_std=slack)
+    rows = relocation_trials.run_episode(8, memory_limit=80, n_kidnaps=3, route="tour")
+    assert [r["outcome"] for r in rows[:2]] == ["relocated", "relocated"]
+    assert rows[2]["outcome"] == outcome
+    error = np.hypot(rows[2]["map_error_x"], rows[2]["map_error_y"])
+    assert error < 0.5 if outcome == "relocated" else error > 5.0
+
+
 @pytest.mark.parametrize("second_look", [True, False])
 def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, second_look):
     """A random walk in a seeded random building (seed 7): at step 587 the wheel encoders' turn is

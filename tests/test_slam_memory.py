@@ -221,7 +221,10 @@ def test_forgotten_features_are_archived_for_relocation_only():
     d_all = np.min(np.linalg.norm(means[:, None] - ekf.feature_means[None], axis=2), axis=1)
     far = d_all > cfg.relocation_merge_radius
     np.testing.assert_array_equal(extra, means[far])
-    np.testing.assert_array_equal(index.covs[n:], covs[far])
+    # archived estimates get the slack of ``relocation_archive_std`` (they are no longer corrected)
+    slack = cfg.relocation_archive_std**2 * np.eye(2)
+    assert cfg.relocation_archive_std > 0
+    np.testing.assert_allclose(index.covs[n:], covs[far] + slack, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(index.bar_length[n:], bars[far, 2])
     # Archived features are correlated with nothing: a joint covariance over live and archived
     # features has the filter's blocks, the archive's own 2x2 blocks, and zeros between.
@@ -229,8 +232,8 @@ def test_forgotten_features_are_archived_for_relocation_only():
     sel = np.array([0, 1, n, n + g - 1])
     J = index.joint_cov(sel).reshape(4, 2, 4, 2)
     np.testing.assert_array_equal(J[:2, :, :2, :].reshape(4, 4), ekf.P[3:7, 3:7])
-    np.testing.assert_array_equal(J[2, :, 2, :], covs[far][0])
-    np.testing.assert_array_equal(J[3, :, 3, :], covs[far][-1])
+    np.testing.assert_allclose(J[2, :, 2, :], covs[far][0] + slack, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(J[3, :, 3, :], covs[far][-1] + slack, rtol=0, atol=1e-15)
     assert not J[:2, :, 2:, :].any() and not J[2, :, 3, :].any()
     # Without an archive nothing is kept and the index is the live map.
     slam = FeatureSLAM(FeatureSLAMConfig(**{**cfg.__dict__, "relocation_archive": 0}), np.random.default_rng(33))

@@ -132,6 +132,10 @@ class FeatureSLAMConfig:
     # (While lost, relocation indexes the distances of every live and archived feature pair once per
     # loss of track: with 140 live and 500 archived features that is ~30 ms and ~20 MB.)
     relocation_archive: int | None = 500
+    # m: SD added to each archived feature's position in relocation. Forgotten estimates stop being
+    # corrected while the live map still is; without the slack a half-forgotten true place proved
+    # fewer pairings than a live look-alike and lost to it (limit 80: 1 wrong in 120 kidnaps, 0 with 0.1).
+    relocation_archive_std: float = 0.1
     # Wheel slip (see ``SlipMonitor``): running share of the odometric travel that the updates have
     # been taking back; the motion noise grows with it. None: trust the encoders as they are.
     slip_gain: float | None = 3.0  # along-track noise SD = slip_gain * excess share * travel
@@ -189,6 +193,7 @@ class FeatureSLAMConfig:
         number("relocation_merge_radius", self.relocation_merge_radius, 0.0)
         if self.relocation_archive is not None:
             integer("relocation_archive", self.relocation_archive, 0)
+        number("relocation_archive_std", self.relocation_archive_std, 0.0)
         if self.slip_gain is not None:
             number("slip_gain", self.slip_gain, 0.0, low_open=True)
         number("slip_smoothing", self.slip_smoothing, 0.0, 1.0, low_open=True)
@@ -601,7 +606,7 @@ class FeatureSLAM:
         return MapIndex(np.concatenate([ekf.feature_means, means]), ekf.P[3:, 3:].copy(),
                         np.concatenate([b.angle, bars[:, 0]]), np.concatenate([b.angle_var, bars[:, 1]]),
                         np.concatenate([b.length, bars[:, 2]]), np.concatenate([b.length_var, bars[:, 3]]),
-                        extra_covs=covs)
+                        extra_covs=covs + self.config.relocation_archive_std**2 * np.eye(2))
 
     # ------------------------------------------------------------------ map maintenance
     def _after_update(self, assoc, z, attrs):
