@@ -153,8 +153,8 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
     """A random walk in a seeded random building (seed 7): at step 587 the wheel encoders' turn is
     4 SD off (0.067 rad), and every observation of that scan fails its individual gate. With the
     second look at 4 SD (``FeatureSLAMConfig.recovery_sigma``) the scan pairs; without it the filter
-    declares itself lost for tens of steps, holding every scan back, and its way out is a relocation
-    without a kidnap."""
+    declares itself lost for tens of steps, holding every scan back, until the proof of its own pose
+    finds it where it was (before that proof, this was a relocation without a kidnap)."""
     from agents.policies import RandomWalk
 
     if not second_look:
@@ -173,7 +173,7 @@ def test_an_encoder_reading_four_sd_off_is_not_a_kidnap(feature_slam_settings, s
     if second_look:
         assert lost == 0 and relocated == 0
     else:
-        assert lost > 20
+        assert lost > 20 and relocated == 0
 
 
 @pytest.mark.parametrize("limit,seed,lost_at", [(60, 2, 2688), (40, 3, None)])

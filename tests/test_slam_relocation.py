@@ -99,8 +99,8 @@ def test_no_relocation_without_kidnap_long(seed):
 def test_an_encoder_outlier_is_a_second_look_not_a_kidnap(second_look):
     """One step's odometry turns 5 SD (0.15 rad) too far: every observation then fails its individual
     gate. With the second look (process noise widened to ``recovery_sigma`` = 4 SD) the scan pairs
-    and the heading is corrected at once; without it the scan is held as a possible kidnap, and the
-    filter pairs nothing for several steps while the heading stays wrong."""
+    and the heading is corrected at once; without it the scans are held as a possible kidnap (the
+    map learns nothing from them) until the filter, lost, proves its own pose and starts from there."""
     rng = np.random.default_rng(21)
     w = SynthWorld(rng, clutter_rate=0.3, pd=0.9)
     changes = {} if second_look else {"recovery_sigma": None}
@@ -123,8 +123,31 @@ def test_an_encoder_outlier_is_a_second_look_not_a_kidnap(second_look):
         assert not any(r.kidnap_suspected or r.lost or r.relocalized for r in reports)
         assert abs(errors[199][2]) < 0.03 and max(abs(e[2]) for e in errors[199:]) < 0.03
     else:
-        assert reports[199].kidnap_suspected
-        assert all(r.n_paired == 0 for r in reports[199:207]) and min(abs(e[2]) for e in errors[199:207]) > 0.1
+        assert reports[199].kidnap_suspected and reports[200].kidnap_suspected
+        assert reports[199].n_paired == reports[200].n_paired == 0 and min(abs(e[2]) for e in errors[199:201]) > 0.1
+        assert not any(r.relocalized for r in reports)
+
+
+def test_a_second_look_keeps_its_wider_covariance_only_when_the_scan_pairs():
+    rng = np.random.default_rng(31)
+    w = SynthWorld(rng, clutter_rate=0.0, pd=1.0)
+    slam = FeatureSLAM(FeatureSLAMConfig(max_range=w.max_range), np.random.default_rng(32))
+    pose = run_loop(w, slam, 150)[-1][0]
+    noise = np.diag([1e-6, 1e-6, 0.02**2])
+    x0, P0 = slam.ekf.x.copy(), slam.ekf.P.copy()
+    # From 2 m away nothing pairs even with the widened noise: the covariance is restored bit for bit.
+    z, a, _ = w.scan(pose + [2.0, 0.0, 0.0])
+    assert slam._second_look(z, a, w.R, None, noise) is None
+    np.testing.assert_array_equal(slam.ekf.P, P0)
+    np.testing.assert_array_equal(slam.ekf.x, x0)
+    # Turned 0.08 rad (4 SD of this noise) from the truth, the scan pairs: only the pose block
+    # widens, by (recovery_sigma^2 - 1) times the noise.
+    z, a, _ = w.scan(pose + [0.0, 0.0, 0.08])
+    kept = slam._second_look(z, a, w.R, None, noise)
+    assert kept is not None and int((kept[0][0] >= 0).sum()) >= 5
+    extra = slam.ekf.P - P0
+    np.testing.assert_allclose(extra[:3, :3], (4.0**2 - 1.0) * noise, rtol=0, atol=1e-15)
+    assert not extra[3:].any() and not extra[:3, 3:].any()
 
 
 @pytest.mark.parametrize("back", ["where it left", "elsewhere"])

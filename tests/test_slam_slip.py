@@ -109,11 +109,11 @@ def _push_against_a_wall(feature_slam_settings, **changes):
     return max(errors), collided, lost, relocated
 
 
-@pytest.mark.parametrize("changes, bound", [({}, 0.1), ({"slip_gain": None}, 0.1)])
-def test_with_the_bumper_pushing_a_wall_keeps_the_pose_on_the_map(feature_slam_settings, changes, bound):
+@pytest.mark.parametrize("changes", [{}, {"slip_gain": None}])
+def test_with_the_bumper_pushing_a_wall_keeps_the_pose_on_the_map(feature_slam_settings, changes):
     worst, collided, lost, relocated = _push_against_a_wall(feature_slam_settings, **changes)
     assert collided > 200  # it really pressed against the wall
-    assert worst < bound and lost == 0 and not relocated
+    assert worst < 0.05 and lost == 0 and not relocated
 
 
 def test_the_slip_monitor_alone_bounds_the_push(feature_slam_settings):

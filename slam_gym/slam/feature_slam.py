@@ -38,8 +38,8 @@ Choices the papers leave open, written down here:
 - Encoder outliers: a scan that would count as kidnap evidence is associated once more with this
   step's process noise widened to ``recovery_sigma`` SD (``_second_look``). A turn reading 4 SD off
   (for Gaussian noise, one step in 16,000) fails every individual gate; without the second look
-  the filter would declare itself lost and relocate onto the pose it already had, a relocation
-  without a kidnap. A real kidnap moves the robot far beyond such a widened gate.
+  the filter would declare itself lost and hold every scan back for tens of steps, until a proof
+  found it where it already was. A real kidnap moves the robot far beyond such a widened gate.
 """
 
 from __future__ import annotations
@@ -130,7 +130,7 @@ class FeatureSLAMConfig:
     # relocation only: without them a place whose features were forgotten can only be matched to a
     # look-alike place still in the map; with them that match is refused. None or 0: the live map alone.
     # (While lost, relocation indexes the distances of every live and archived feature pair once per
-    # loss of track: with 140 live and 500 archived features that is ~30 ms and ~20 MB.)
+    # loss of track: with 140 live and 500 archived features that is ~25 ms and ~35 MB at its peak.)
     relocation_archive: int | None = 500
     # m: SD added to each archived feature's position in relocation. Forgotten estimates stop being
     # corrected while the live map still is; without the slack a half-forgotten true place proved
@@ -188,7 +188,7 @@ class FeatureSLAMConfig:
         integer("relocation_max_hypotheses", self.relocation_max_hypotheses, 1)
         integer("relocation_min_support", self.relocation_min_support, 2)
         number("relocation_min_inlier_fraction", self.relocation_min_inlier_fraction, 0.0, 1.0)
-        integer("relocation_ambiguity_margin", self.relocation_ambiguity_margin, 0)
+        integer("relocation_ambiguity_margin", self.relocation_ambiguity_margin, 1)
         integer("relocation_scans", self.relocation_scans, 1)
         number("relocation_merge_radius", self.relocation_merge_radius, 0.0)
         if self.relocation_archive is not None:
@@ -558,6 +558,13 @@ class FeatureSLAM:
         # The proof may have used earlier scans; the update uses this scan only, associated afresh
         # at the relocated pose (so no observation is used twice).
         assoc, _, pred, prepared = self._associate(z, attrs, R, known_ids)
+        if not moved and int((assoc >= 0).sum()) < self.config.kidnap_min_observations:
+            # Dead reckoning after a long loss can sit several SD from the proof and still pass the
+            # gate: if the scan cannot be paired from there, start from the proof (still no relocation).
+            self.ekf.reset_pose(res.pose, res.pose_cov)
+            if self.slip is not None:
+                self.slip.reset()
+            assoc, _, pred, prepared = self._associate(z, attrs, R, known_ids)
         paired = assoc >= 0
         idx = assoc[paired]
         nis = self.ekf.update(idx, z[paired], R, (pred[0][idx], pred[1][idx], pred[2][idx]), prepared)
