@@ -177,7 +177,6 @@ class FeatureEKF:
         self.x[2] = wrap_angle_scalar(th + dth)
         P = self.P
         noise = G @ np.asarray(Q, dtype=float) @ G.T
-        noise = 0.5 * (noise + noise.T)
         Ppp = F @ P[:3, :3] @ F.T + noise
         P[:3, :3] = 0.5 * (Ppp + Ppp.T)
         if len(self.x) > 3:

@@ -357,7 +357,8 @@ class FeatureSLAM:
         if that scan is not suspicious; else restores the covariance and returns None."""
         ekf = self.ekf
         kept = ekf.P[:3, :3].copy()
-        ekf.P[:3, :3] += (self.config.recovery_sigma ** 2 - 1.0) * noise
+        # Symmetrised here, off the per-step path: G Q G^T is symmetric only to rounding.
+        ekf.P[:3, :3] += (self.config.recovery_sigma ** 2 - 1.0) * 0.5 * (noise + noise.T)
         out = self._associate(z, attrs, R, known_ids)
         n_exp, n_hit = self._hits(out[0], out[2])
         if self.detector.suspicious(len(z), n_exp, n_hit, int((out[0] >= 0).sum())):

@@ -60,7 +60,8 @@ def bumped_covariance(u, Q, share: float, lever: float) -> np.ndarray:
     dx, dy, dtheta = float(u[0]), float(u[1]), float(u[2])
     turn = abs(dtheta)
     var = (share * (math.hypot(dx, dy) + lever * turn)) ** 2
-    Q = _add_travel_noise(Q, 1.0, 0.0, var, var)
+    Q = np.array(Q, dtype=float)
+    Q[:2, :2] += var * np.eye(2)
     Q[2, 2] += (share * turn) ** 2
     return Q
 
