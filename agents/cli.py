@@ -113,7 +113,7 @@ def evaluate(args: argparse.Namespace) -> int:
             if name not in evaluation.SCRIPTED and not name.startswith("ppo:"):
                 raise ValueError(f"unknown policy {name!r}; choose from {', '.join(evaluation.SCRIPTED)} or ppo:PATH")
             if name.startswith("ppo:"):
-                evaluation.make_policy(name, 0)  # fails now, not in a worker, if the model is missing
+                evaluation.make_policy(name, 0, args.trust_pickle)  # fails now, not in a worker
         layouts = [evaluation.check_layout(v.strip()) for v in args.layout.split(",") if v.strip()]
         seeds = evaluation.parse_seeds(args.seeds)
         configs = [evaluation.parse_config(c) for c in args.config] or [{}]
@@ -121,7 +121,7 @@ def evaluate(args: argparse.Namespace) -> int:
             make_configs(**config)
     except ValueError as exc:
         raise SystemExit(f"slam-gym eval: {exc}") from None
-    tasks = list(evaluation.episode_tasks(policies, layouts, seeds, configs, args.max_steps))
+    tasks = list(evaluation.episode_tasks(policies, layouts, seeds, configs, args.max_steps, args.trust_pickle))
     rows = run_tasks(tasks, os.path.join(args.out, "episodes.jsonl"), ("policy", "layout", "seed", "config", "max_steps"),
                      args.workers, "episodes", backend=args.backend, address=args.address)
     summary = evaluation.summarize(rows)
@@ -138,17 +138,18 @@ def train(args: argparse.Namespace) -> int:
     from agents import evaluation, rl
 
     try:
-        config = evaluation.parse_config(args.config) if args.config else {}
+        config = evaluation.parse_config(args.config)
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
     keys = tuple(k.strip() for k in args.keys.split(",") if k.strip())
     try:
         summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
-                           keys=keys, config=config, max_episode_steps=args.max_steps)
+                           keys=keys, config=config, max_episode_steps=args.max_steps, eval_every=args.eval_every,
+                           checkpoint_every=args.checkpoint_every, resume=args.resume)
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
-    print(f"trained PPO for {args.timesteps} steps in {summary['train_seconds']:.0f} s "
-          f"({summary['steps_per_second']:.0f} steps/s); saved {summary['model']}")
+    print(f"trained PPO for {summary['timesteps']} steps ({summary['steps_per_second']:.0f} steps/s this run); "
+          f"saved {summary['model']}")
     print(f"evaluate it with: slam-gym eval --policy ppo:{summary['model']},frontier,random --seeds 0-4")
     return 0
 
@@ -323,17 +324,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", default=None, help="Ray cluster address (ray backend; none starts a local one)")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="allow ppo:FILE.zip, a pickled SB3 model (loading a pickle can run any code inside it)")
     p.add_argument("--out", default="out/eval")
     p.set_defaults(func=evaluate)
-    p = sub.add_parser("train", help="train the PPO exploration baseline (stable-baselines3)")
-    p.add_argument("--timesteps", type=_positive_int, default=50_000)
+    p = sub.add_parser("train", help="train the PPO exploration baseline (stable-baselines3; agents.rl)")
+    p.add_argument("--timesteps", type=_positive_int, default=50_000, help="training steps in all (with --resume too)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--envs", type=_positive_int, default=2, help="vectorised environments")
-    p.add_argument("--policy-type", choices=["mlp", "multi"], default="mlp")
-    p.add_argument("--max-steps", type=_positive_int, default=500, help="episode length while training")
-    p.add_argument("--config", default="", help="env keywords key=value[,key=value]")
-    p.add_argument("--keys", default=",".join(("pose_estimate", "pose_uncertainty", "odometry", "ranges")),
-                   help="observation keys the agent gets (comma list; add image for a CNN with --policy-type multi)")
+    p.add_argument("--envs", type=_positive_int, default=2, help="vectorised environments (spawned subprocesses)")
+    p.add_argument("--policy-type", choices=["multi", "mlp"], default="multi",
+                   help="multi: CNN on local_map + MLP on the vectors; mlp: flat observation")
+    p.add_argument("--max-steps", type=_positive_int, default=1000, help="episode length while training")
+    p.add_argument("--config", default="layout=random", help="env keywords key=value[,key=value]")
+    p.add_argument("--keys", default=",".join(("local_map", "odometry", "pose_uncertainty")),
+                   help="observation keys the agent gets (comma list; flat keys with --policy-type mlp)")
+    p.add_argument("--eval-every", type=_non_negative_int, default=50_000,
+                   help="held-out evaluation every this many steps (0: never)")
+    p.add_argument("--checkpoint-every", type=_non_negative_int, default=50_000,
+                   help="checkpoint.pt every this many steps (0: only at the end)")
+    p.add_argument("--resume", action="store_true", help="continue from --out/checkpoint.pt")
     p.add_argument("--out", default="out/train")
     p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")
@@ -376,6 +385,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text}")
     return value
 
 

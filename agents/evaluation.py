@@ -2,9 +2,16 @@
 
 Each episode is one task for ``agents.runner.run_tasks`` (local process pool or Ray), and one
 JSON line in ``episodes.jsonl`` with the policy, layout, seed, configuration and the metrics:
-coverage (fraction of the reachable floor seen) and area seen, final and mean map and pose error,
+coverage (fraction of the reachable floor seen) and area seen (m^2), the coverage curve (every
+``CURVE_STRIDE`` steps), path length (m truly travelled), final and mean map and pose error,
 collisions, relocations, false associations, and the episode's steps per second (wall clock, so
 it is the one field that differs between reruns).
+
+The summary adds the exploration-speed metrics of the exploration literature: steps to 50% and to
+90% of a reference coverage, the frontier explorer's final coverage on the same layout, seed,
+configuration and episode length when it ran in the same evaluation (``reference: frontier``),
+else the whole reachable floor (``reference: floor``); an episode that never gets there does
+not count in the mean, and ``reached_50`` / ``reached_90`` give the share that did.
 """
 
 from __future__ import annotations
@@ -22,11 +29,13 @@ from agents.routes import CORRIDOR_LOOP
 from slam_gym.config import OBSERVATION_KEYS
 
 SCRIPTED = ("random", "wall", "frontier", "plan")
+CURVE_STRIDE = 5  # steps between the stored coverage-curve points
 POLICY_KEYS = OBSERVATION_KEYS + ("ranges",)
 
 
-def make_policy(name: str, seed: int):
-    """A policy by name: one of ``SCRIPTED`` or ``ppo:PATH`` (a model saved by ``slam-gym train``)."""
+def make_policy(name: str, seed: int, trust_pickle: bool = False):
+    """A policy by name: one of ``SCRIPTED`` or ``ppo:PATH`` (a model saved by ``slam-gym train``;
+    a legacy pickled ``.zip`` only with ``trust_pickle``)."""
     if name == "random":
         return RandomWalk(seed=seed)
     if name == "wall":
@@ -38,12 +47,13 @@ def make_policy(name: str, seed: int):
     if name.startswith("ppo:"):
         from agents.rl import PPOPolicy
 
-        return PPOPolicy(name[4:])
+        return PPOPolicy(name[4:], trust_pickle=trust_pickle)
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(SCRIPTED)} or ppo:PATH")
 
 
-def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int) -> list[dict]:
-    agent = make_policy(policy, seed)
+def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int,
+                trust_pickle: bool = False) -> list[dict]:
+    agent = make_policy(policy, seed, trust_pickle)
     # The policy's own spaces (a PPO model's saved settings) override the run's config; the
     # layout and episode length of this task override both.
     env_kwargs = {"observation_keys": POLICY_KEYS, **config, **getattr(agent, "env_kwargs", {})}
@@ -53,10 +63,13 @@ def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: in
     agent.reset(seed)
     totals = {"collisions": 0, "relocations": 0, "false_associations": 0, "kidnaps": 0}
     map_errors, pose_errors, reward = [], [], 0.0
+    curve = [info["coverage"]]
     start = time.perf_counter()
     steps = 0
     for steps in range(1, max_steps + 1):
         obs, r, terminated, truncated, info = env.step(agent.act(obs, info))
+        if steps % CURVE_STRIDE == 0:
+            curve.append(round(info["coverage"], 5))
         reward += r
         totals["collisions"] += info["collision"]
         totals["relocations"] += info["relocalized"]
@@ -72,7 +85,10 @@ def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: in
     env.close()
     return [{
         "coverage": info["coverage"],
-        "area_seen_m2": info["coverage"] * area,
+        "area_seen_m2": info["coverage_m2"],
+        "reachable_m2": area,
+        "coverage_curve": curve,
+        "path_length_m": info["path_length"],
         "final_map_error": info["map_error"],
         "mean_map_error": float(np.mean(map_errors)),
         "final_pose_error": info["pose_error"],
@@ -85,12 +101,24 @@ def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: in
     }]
 
 
-METRICS = ("coverage", "area_seen_m2", "final_map_error", "mean_map_error", "final_pose_error", "collisions",
-           "relocations", "false_associations", "steps_per_second")
+METRICS = ("coverage", "area_seen_m2", "path_length_m", "final_map_error", "mean_map_error", "final_pose_error",
+           "collisions", "relocations", "false_associations", "steps_per_second")
+SPEED_LEVELS = (50, 90)  # steps to this % of the reference coverage
+
+
+def steps_to(curve, level: float) -> int | None:
+    """First step (to ``CURVE_STRIDE``) at which the coverage ``curve`` reaches ``level``; None if never."""
+    reached = np.nonzero(np.asarray(curve, dtype=float) >= level)[0]
+    return int(reached[0]) * CURVE_STRIDE if len(reached) else None
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Mean and SD of each metric per (policy, layout, config)."""
+    """Mean and SD of each metric per (policy, layout, config), and the exploration speed (steps
+    to 50% and 90% of the reference coverage, module docstring)."""
+    def episode(row):
+        return row["layout"], row["seed"], json.dumps(row["config"], sort_keys=True), row.get("max_steps")
+
+    frontier = {episode(r): r["coverage"] for r in rows if r["policy"] == "frontier"}
     groups: dict[tuple, list[dict]] = {}
     for row in rows:
         groups.setdefault((row["policy"], row["layout"], json.dumps(row["config"], sort_keys=True)), []).append(row)
@@ -98,23 +126,41 @@ def summarize(rows: list[dict]) -> list[dict]:
     for (policy, layout, config), rs in sorted(groups.items()):
         entry = {"policy": policy, "layout": layout, "config": config, "episodes": len(rs)}
         for m in METRICS:
-            values = np.array([r[m] for r in rs], dtype=float)
+            values = np.array([r.get(m, np.nan) for r in rs], dtype=float)
             entry[m] = float(values.mean())
             entry[m + "_sd"] = float(values.std())
+        with_frontier = all(episode(r) in frontier for r in rs)
+        entry["reference"] = "frontier" if with_frontier else "floor"
+        for level in SPEED_LEVELS:
+            steps = [steps_to(r["coverage_curve"], level / 100 * (frontier[episode(r)] if with_frontier else 1.0))
+                     for r in rs if "coverage_curve" in r]
+            got = [s for s in steps if s is not None]
+            entry[f"steps_to_{level}"] = float(np.mean(got)) if got else None
+            entry[f"reached_{level}"] = len(got) / len(steps) if steps else None
         out.append(entry)
     return out
 
 
 def markdown_table(summary: list[dict]) -> str:
-    head = "| policy | layout | config | episodes | coverage | final map error (m) | final pose error (m) | collisions |"
-    lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    head = ("| policy | layout | config | episodes | coverage | area (m^2) | steps to 50% / 90% (reached) | path (m) "
+            "| final map error (m) | final pose error (m) | collisions |")
+    lines = [head, "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in summary:
+        speed = " / ".join(_speed(s, level) for level in SPEED_LEVELS) + f" (of {s.get('reference', 'floor')})"
         lines.append(
             f"| {s['policy']} | {s['layout']} | {s['config']} | {s['episodes']} | {s['coverage']:.3f} +- {s['coverage_sd']:.3f}"
+            f" | {s['area_seen_m2']:.1f} | {speed} | {s['path_length_m']:.1f}"
             f" | {s['final_map_error']:.3f} +- {s['final_map_error_sd']:.3f} | {s['final_pose_error']:.3f} +- "
             f"{s['final_pose_error_sd']:.3f} | {s['collisions']:.1f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _speed(entry: dict, level: int) -> str:
+    steps, reached = entry.get(f"steps_to_{level}"), entry.get(f"reached_{level}")
+    if steps is None:
+        return "never"
+    return f"{steps:.0f}" + ("" if reached == 1 else f" ({reached:.0%})")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -156,13 +202,13 @@ def parse_config(text: str) -> dict:
     return config
 
 
-def episode_tasks(policies, layouts, seeds, configs, max_steps):
+def episode_tasks(policies, layouts, seeds, configs, max_steps, trust_pickle: bool = False):
     for policy in policies:
         for layout in layouts:
             for config in configs:
                 for seed in seeds:
                     key = {"policy": policy, "layout": layout, "seed": seed, "config": config, "max_steps": max_steps}
-                    yield key, run_episode, dict(key)
+                    yield key, run_episode, {**key, "trust_pickle": trust_pickle}
 
 
 def check_layout(layout: str) -> str:

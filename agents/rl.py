@@ -1,15 +1,32 @@
-"""The stable-baselines3 PPO exploration baseline: training on vectorised ScoutSLAM-v0, saving
-atomically, and a policy wrapper so ``slam-gym eval --policy ppo:PATH`` runs it like the scripted
-ones.
+"""The stable-baselines3 PPO exploration baseline: a training recipe on vectorised ScoutSLAM-v0, a
+weights-only model format, and a policy wrapper so ``slam-gym eval --policy ppo:PATH`` runs it
+like the scripted ones.
 
-By default the agent gets the flat observation of ``TRAIN_KEYS`` (the SLAM pose estimate and its
-uncertainty, the odometry and the range ring) and an MLP policy; ``--policy-type multi`` keeps the
-Dict observation (add ``image`` to the keys for a CNN on the ring camera). The environment
-configuration is saved next to the model (``PATH.json``), so evaluation rebuilds the same spaces.
+The recipe (``train``; ``slam-gym train``):
+
+- observation ``LOCAL_MAP_KEYS``: the egocentric ``local_map`` (built from the SLAM's pose
+  estimate, ``slam_gym.envs.local_map``) for a CNN, and the odometry and pose uncertainty for an
+  MLP, joined by SB3's ``MultiInputPolicy`` (``CombinedExtractor``: NatureCNN on the map);
+  ``policy_type="mlp"`` with flat keys is the reactive alternative;
+- ``n_envs`` environments in spawned subprocesses (``SubprocVecEnv``), training on seeded random
+  buildings (``layout="random"``, a new one every episode); one torch thread in every process
+  (with two threads on two cores PPO runs several times slower);
+- logs: ``progress.csv`` (SB3's logger; TensorBoard too when it is installed), ``monitor/``
+  (every training episode's return, length and final coverage), ``eval.csv`` (every
+  ``eval_every`` steps, the deterministic policy's coverage on held-out seeds ``EVAL_SEEDS`` of
+  the office and of random buildings, seeds that training never resets with) and
+  ``learning_curve.png``;
+- ``checkpoint.pt`` every ``checkpoint_every`` steps; ``resume=True`` continues from it.
+
+Model files: ``ppo_model.pt`` holds only tensors (the policy's ``state_dict``), read with
+``torch.load(weights_only=True)``, which cannot run code; ``ppo_model.json`` holds the
+environment keywords and the network settings that rebuild the policy. A legacy SB3 ``.zip``
+(a pickle: loading it can run any code inside) loads only with ``trust_pickle=True``.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import time
@@ -18,9 +35,19 @@ import numpy as np
 
 from slam_gym.atomic_file import write_atomically
 
-TRAIN_KEYS = ("pose_estimate", "pose_uncertainty", "odometry", "ranges")
+TRAIN_KEYS = ("pose_estimate", "pose_uncertainty", "odometry", "ranges")  # the flat, reactive variant
+LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
 # Module-qualified, so that a spawned worker (which has not imported slam_gym) registers it itself.
 ENV_ID = "slam_gym:ScoutSLAM-v0"
+POLICY_TYPES = ("multi", "mlp")
+EVAL_SEEDS = (100_000, 100_001)  # held out: training seeds its environments with seed .. seed + n_envs - 1
+# PPO settings of the recipe (SB3 defaults except the rollout and batch sizes and epochs, chosen so
+# that an update takes a few seconds on two cores).
+PPO_SETTINGS = {"n_steps": 512, "batch_size": 256, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
+                "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
+NET_ARCH = {"pi": [64, 64], "vf": [64, 64]}
+# The trained baseline shipped with the package (weights-only), its settings and learning curve.
+BASELINE_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "ppo_exploration.pt")
 
 
 def _require_sb3():
@@ -32,69 +59,287 @@ def _require_sb3():
         ) from exc
 
 
-def env_kwargs_for(policy_type: str, keys=TRAIN_KEYS, config: dict | None = None) -> dict:
+def env_kwargs_for(policy_type: str, keys=LOCAL_MAP_KEYS, config: dict | None = None) -> dict:
+    if policy_type not in POLICY_TYPES:
+        raise ValueError(f"policy_type={policy_type!r}; choose one of {POLICY_TYPES}")
     kwargs = dict(config or {})
     kwargs["observation_keys"] = tuple(keys)
     kwargs["flatten_observation"] = policy_type == "mlp"
     return kwargs
 
 
-def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str = "mlp", keys=TRAIN_KEYS,
-          config: dict | None = None, max_episode_steps: int = 500) -> dict:
-    """Train PPO; write ``out/ppo_model.zip`` (+ ``.json``) atomically; return a summary."""
+def _policy_class(policy_type: str):
+    from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+
+    return MultiInputActorCriticPolicy if policy_type == "multi" else ActorCriticPolicy
+
+
+def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str = "multi", keys=LOCAL_MAP_KEYS,
+          config: dict | None = None, max_episode_steps: int = 1000, eval_every: int = 50_000,
+          checkpoint_every: int = 50_000, resume: bool = False) -> dict:
+    """Train PPO for ``timesteps`` steps in all (the recipe in the module docstring); write
+    ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
+    (default ``{"layout": "random"}``)."""
     _require_sb3()
     import gymnasium as gym
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    if policy_type not in ("mlp", "multi"):
-        raise ValueError(f"policy_type={policy_type!r}; choose 'mlp' or 'multi'")
+    torch.set_num_threads(1)
+    config = {"layout": "random"} if config is None else config
     kwargs = env_kwargs_for(policy_type, keys, config)
     gym.make(ENV_ID, **kwargs).close()  # validate the configuration before starting workers
+    os.makedirs(out, exist_ok=True)
+    checkpoint = os.path.join(out, "checkpoint.pt")
+    if resume and not os.path.isfile(checkpoint):
+        raise ValueError(f"--resume: no checkpoint at {checkpoint}")
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
+                       monitor_dir=os.path.join(out, "monitor"),
+                       monitor_kwargs={"info_keywords": ("coverage",), "override_existing": not resume},
                        vec_env_kwargs={"start_method": "spawn"} if n_envs > 1 else None)
-    model = PPO("MlpPolicy" if policy_type == "mlp" else "MultiInputPolicy", env, seed=seed, verbose=0,
-                n_steps=256, batch_size=128, device="cpu")
-    start = time.perf_counter()
-    model.learn(total_timesteps=timesteps, progress_bar=False)
-    elapsed = time.perf_counter() - start
-    env.close()
-    path = os.path.join(out, "ppo_model.zip")
-    write_atomically(path, model.save)  # SB3 writes its zip to the open file
+    policy_kwargs = {"net_arch": NET_ARCH}
+    model = PPO("MultiInputPolicy" if policy_type == "multi" else "MlpPolicy", env, seed=seed, verbose=0,
+                device="cpu", policy_kwargs=policy_kwargs, **PPO_SETTINGS)
+    done_before = 0
+    if resume:
+        state = torch.load(checkpoint, weights_only=True)
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+        model.num_timesteps = done_before = int(state["num_timesteps"])
+    formats = ["csv"]
+    try:
+        import tensorboard  # noqa: F401
+
+        formats.append("tensorboard")
+    except ImportError:
+        pass
+    model.set_logger(configure(out, formats))
     meta = {"env_kwargs": {k: list(v) if isinstance(v, tuple) else v for k, v in kwargs.items()},
-            "policy_type": policy_type, "timesteps": timesteps, "seed": seed, "n_envs": n_envs,
-            "train_seconds": elapsed, "steps_per_second": timesteps / elapsed}
+            "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": PPO_SETTINGS,
+            "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs}
+    callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps)
+    start = time.perf_counter()
+    try:
+        model.learn(total_timesteps=max(timesteps - done_before, 0), progress_bar=False, callback=callback,
+                    reset_num_timesteps=not resume)
+    finally:
+        env.close()
+    elapsed = time.perf_counter() - start
+    path = os.path.join(out, "ppo_model.pt")
+    save_policy(model.policy, path, {**meta, "train_seconds": elapsed,
+                                     "steps_per_second": (model.num_timesteps - done_before) / max(elapsed, 1e-9)})
+    _save_checkpoint(model, checkpoint)
+    learning_curve(out)
+    return {"model": path, **json.loads(open(path[:-3] + ".json", encoding="utf-8").read())}
+
+
+def save_policy(policy, path: str, meta: dict) -> None:
+    """``path`` (``.pt``): the policy's tensors only; ``path[:-3] + ".json"``: ``meta``."""
+    import torch
+
     from agents.results_io import write_json
 
-    write_json(path[:-4] + ".json", meta)
-    return {"model": path, **meta}
+    write_atomically(path, lambda fh: torch.save(policy.state_dict(), fh))
+    write_json(path[:-3] + ".json", meta)
+
+
+def _save_checkpoint(model, path: str) -> None:
+    import torch
+
+    state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
+             "num_timesteps": int(model.num_timesteps)}
+    write_atomically(path, lambda fh: torch.save(state, fh))
+
+
+def _callback(*args):
+    """Periodic held-out evaluation and checkpoints during ``model.learn`` (an SB3 callback;
+    defined here so that importing this module does not import SB3)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Callback(BaseCallback):
+        def __init__(self, out, env_kwargs, eval_every, checkpoint_every, max_steps):
+            super().__init__()
+            self.out, self.env_kwargs, self.max_steps = out, env_kwargs, max_steps
+            self.eval_every, self.checkpoint_every = eval_every, checkpoint_every
+            self.next_eval = self.next_checkpoint = 0
+
+        def _on_training_start(self) -> None:
+            self.next_eval = self.num_timesteps + self.eval_every if self.eval_every else None
+            self.next_checkpoint = self.num_timesteps + self.checkpoint_every if self.checkpoint_every else None
+
+        def _on_step(self) -> bool:
+            if self.next_checkpoint is not None and self.num_timesteps >= self.next_checkpoint:
+                _save_checkpoint(self.model, os.path.join(self.out, "checkpoint.pt"))
+                self.next_checkpoint += self.checkpoint_every
+            if self.next_eval is not None and self.num_timesteps >= self.next_eval:
+                self._evaluate()
+                self.next_eval += self.eval_every
+            return True
+
+        def _evaluate(self) -> None:
+            path = os.path.join(self.out, "eval.csv")
+            rows = []
+            for layout in ("office", "random"):
+                for seed in EVAL_SEEDS:
+                    coverage = rollout_coverage(self.model.policy, self.env_kwargs, layout, seed, self.max_steps)
+                    rows.append({"timesteps": self.num_timesteps, "layout": layout, "seed": seed,
+                                 "coverage": coverage})
+            new = not os.path.isfile(path)
+            with open(path, "a", newline="", encoding="utf-8") as fh:
+                writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+                if new:
+                    writer.writeheader()
+                writer.writerows(rows)
+            for row in rows:
+                self.logger.record(f"eval/coverage_{row['layout']}_{row['seed']}", row["coverage"])
+
+    return Callback(*args)
+
+
+def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps: int) -> float:
+    """Final coverage of one deterministic episode of ``policy`` (an SB3 policy)."""
+    import gymnasium as gym
+
+    env = gym.make(ENV_ID, **{**env_kwargs, "layout": layout, "max_episode_steps": max_steps})
+    obs, info = env.reset(seed=seed)
+    for _ in range(max_steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    env.close()
+    return float(info["coverage"])
+
+
+def learning_curve(out: str) -> str | None:
+    """``out/learning_curve.png``: training episodes' final coverage (monitor files, a moving
+    mean) and the held-out evaluation coverage (``eval.csv``) against training steps."""
+    from agents.results_io import save_figure
+
+    episodes = _monitor_episodes(os.path.join(out, "monitor"))
+    evals = _read_csv(os.path.join(out, "eval.csv"))
+    if not episodes and not evals:
+        return None
+
+    def draw(ax):
+        if episodes:
+            steps = np.cumsum([e["l"] for e in episodes])
+            coverage = np.array([e["coverage"] for e in episodes])
+            window = max(1, min(20, len(coverage) // 5))
+            mean = np.convolve(coverage, np.ones(window) / window, mode="valid")
+            ax.plot(steps[window - 1:], mean, color="0.5", label=f"training episodes (random buildings, mean of {window})")
+        for layout, color in (("office", "tab:blue"), ("random", "tab:orange")):
+            rows = [r for r in evals if r["layout"] == layout]
+            if rows:
+                ts = sorted({int(r["timesteps"]) for r in rows})
+                ax.plot(ts, [np.mean([float(r["coverage"]) for r in rows if int(r["timesteps"]) == t]) for t in ts],
+                        "o-", color=color, label=f"held-out {layout}")
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("coverage at episode end")
+        ax.legend(loc="lower right", fontsize=8)
+        ax.grid(alpha=0.3)
+
+    path = os.path.join(out, "learning_curve.png")
+    save_figure(path, draw)
+    return path
+
+
+def _monitor_episodes(folder: str) -> list[dict]:
+    """Every episode of every SB3 monitor file in ``folder``, ordered by wall-clock end time."""
+    if not os.path.isdir(folder):
+        return []
+    rows = []
+    for name in sorted(os.listdir(folder)):
+        if name.endswith(".monitor.csv"):
+            with open(os.path.join(folder, name), encoding="utf-8") as fh:
+                lines = [line for line in fh if not line.startswith("#")]
+            for row in csv.DictReader(lines):
+                try:
+                    rows.append({"l": int(row["l"]), "t": float(row["t"]), "coverage": float(row["coverage"])})
+                except (KeyError, ValueError):
+                    continue  # a torn last line of a killed run
+    return sorted(rows, key=lambda r: r["t"])
+
+
+def _read_csv(path: str) -> list[dict]:
+    if not os.path.isfile(path):
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _policy_space(space):
+    """The observation space SB3's policy sees: image boxes channels-first (``VecTransposeImage``)."""
+    from gymnasium import spaces
+    from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+    from stable_baselines3.common.vec_env import VecTransposeImage
+
+    if isinstance(space, spaces.Dict):
+        return spaces.Dict({key: _policy_space(sub) for key, sub in space.spaces.items()})
+    if is_image_space(space) and not is_image_space_channels_first(space):
+        return VecTransposeImage.transpose_space(space)
+    return space
 
 
 class PPOPolicy:
-    """A saved PPO model as a policy with the scripted policies' interface."""
+    """A saved PPO model as a policy with the scripted policies' interface.
 
-    def __init__(self, path: str):
+    ``path``: ``ppo_model.pt`` (or the path without suffix) with its ``.json``; the network is
+    rebuilt from the JSON and filled from the weights-only file. A legacy ``.zip`` (an SB3 pickle)
+    needs ``trust_pickle=True``.
+    """
+
+    def __init__(self, path: str, trust_pickle: bool = False):
         _require_sb3()
-        from stable_baselines3 import PPO
+        import gymnasium as gym
+        import torch
 
-        if not path.endswith(".zip"):
-            path = path + ".zip"
-        meta_path = path[:-4] + ".json"
-        if not os.path.isfile(path) or not os.path.isfile(meta_path):
-            raise ValueError(f"ppo:{path}: no saved model (expected {path} and {meta_path})")
-        with open(meta_path, encoding="utf-8") as fh:
-            meta = json.load(fh)
-        kwargs = meta["env_kwargs"]
-        kwargs["observation_keys"] = tuple(kwargs["observation_keys"])
+        stem = path[:-3] if path.endswith(".pt") else path[:-4] if path.endswith(".zip") else path
+        meta_path = stem + ".json"
+        if not os.path.isfile(meta_path) or not (os.path.isfile(stem + ".pt") or os.path.isfile(stem + ".zip")):
+            raise ValueError(f"ppo:{path}: no saved model (expected {stem}.pt and {meta_path})")
+        try:
+            with open(meta_path, encoding="utf-8") as fh:
+                meta = json.load(fh)
+            kwargs = dict(meta["env_kwargs"])
+            kwargs["observation_keys"] = tuple(kwargs["observation_keys"])
+            for key in ("camera_shape",):
+                if key in kwargs and isinstance(kwargs[key], list):
+                    kwargs[key] = tuple(kwargs[key])
+            policy_type = meta.get("policy_type", "mlp")
+            policy_kwargs = meta.get("policy_kwargs", {})
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"ppo:{path}: {meta_path} is not a model's settings file ({exc})") from None
         self.env_kwargs = kwargs
-        self.model = PPO.load(path, device="cpu")
+        self.meta = meta
+        if os.path.isfile(stem + ".pt") and not path.endswith(".zip"):
+            env = gym.make(ENV_ID, **kwargs)
+            space, action_space = env.observation_space, env.action_space
+            env.close()
+            self.policy = _policy_class(policy_type if policy_type in POLICY_TYPES else "mlp")(
+                _policy_space(space), action_space, lambda _: 0.0, **policy_kwargs)
+            try:
+                state = torch.load(stem + ".pt", weights_only=True, map_location="cpu")
+                self.policy.load_state_dict(state)
+            except Exception as exc:  # a torn, foreign or mismatched file: say which
+                raise ValueError(f"ppo:{path}: {stem}.pt does not hold this model's weights ({exc})") from None
+            self.policy.set_training_mode(False)
+        else:
+            if not trust_pickle:
+                raise ValueError(f"ppo:{path}: {stem}.zip is a pickled SB3 model, and loading a pickle runs any code "
+                                 "inside it; pass --trust-pickle only for a file you trust")
+            from stable_baselines3 import PPO
+
+            self.policy = PPO.load(stem + ".zip", device="cpu").policy
 
     def reset(self, seed: int | None = None) -> None:
         pass
 
     def act(self, observation, info: dict) -> np.ndarray:
-        action, _ = self.model.predict(observation, deterministic=True)
+        action, _ = self.policy.predict(observation, deterministic=True)
         return np.asarray(action, dtype=np.float32)

@@ -1,7 +1,8 @@
 """Steps per second of ScoutSLAM-v0 against Gymnasium's CarRacing-v3, measured in one run.
 
 CarRacing-v3 (Box2D physics with a 96x96 image observation) is the peer: our goal is at least
-5x its rate with the camera and the SLAM on. Both step with seeded random actions. The machine is
+5x its rate with the camera and the SLAM on, and 4x with the ``local_map`` observation added
+(issue 13's goal for exploration agents). Both step with seeded random actions. The machine is
 shared, and its speed drifts by tens of percent within a minute, so the two are measured in
 alternating rounds (``--rounds`` of ``--seconds / --rounds`` each) and on this process's CPU time
 (time the scheduler hands to other tenants does not count against either): the script prints each
@@ -20,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import slam_gym  # noqa: F401
+from slam_gym.config import OBSERVATION_KEYS
 
 
 class Stepper:
@@ -74,21 +76,22 @@ def main() -> None:
         parser.error("--seconds must be > 0 and --rounds >= 1")
     extra = dict(item.split("=", 1) for item in args.config)
     extra = {k: parse_value(v) for k, v in extra.items()}
-    configs = {
-        "default (slam=ekf)": {},
-        "slam=appearance": {"slam": "appearance"},
-        "slam=odometry": {"slam": "odometry"},
-        "slam=None": {"slam": None},
+    configs = {  # name: (keywords, goal ratio)
+        "default (slam=ekf)": ({}, 5.0),
+        "default + local_map": ({"observation_keys": OBSERVATION_KEYS + ("local_map",)}, 4.0),
+        "slam=appearance": ({"slam": "appearance"}, 5.0),
+        "slam=odometry": ({"slam": "odometry"}, 5.0),
+        "slam=None": ({"slam": None}, 5.0),
     }
     if extra:
-        configs = {" ".join(f"{k}={v}" for k, v in extra.items()): extra}
+        configs = {" ".join(f"{k}={v}" for k, v in extra.items()): (extra, 5.0)}
     peer = Stepper(gym.make("CarRacing-v3"))
     print(f"{'ScoutSLAM-v0 config':32s} {'CarRacing':>10s} {'ScoutSLAM':>10s}  ratio (median, range over rounds)")
-    for name, kwargs in configs.items():
+    for name, (kwargs, goal) in configs.items():
         peer_rates, our_rates, ratios = compare(peer, Stepper(gym.make("ScoutSLAM-v0", **kwargs)),
                                                 args.seconds, args.rounds)
         print(f"{name:32s} {statistics.median(peer_rates):10.1f} {statistics.median(our_rates):10.1f}  "
-              f"{statistics.median(ratios):5.2f}x ({min(ratios):.2f}-{max(ratios):.2f}; goal >= 5x)")
+              f"{statistics.median(ratios):5.2f}x ({min(ratios):.2f}-{max(ratios):.2f}; goal >= {goal:g}x)")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Evaluation throughput (episodes per minute with 1 and 2 workers) and PPO training steps/s.
 
 The peer of each figure is the same work measured in the same run: 2 workers against 1, and PPO
-on 2 vectorised environments against 1. Usage:
+(the ``slam-gym train`` recipe: CNN on ``local_map``, random buildings, feature SLAM) on 2 and 4
+vectorised environments against 1. Usage:
 
     python benchmarks/eval_throughput.py [--episodes 8] [--max-steps 300] [--ppo-steps 4096]
 """
@@ -28,7 +29,7 @@ def ppo_steps_per_second(n_envs: int, steps: int) -> float:
     from agents.rl import train
 
     with tempfile.TemporaryDirectory() as out:
-        return train(steps, 0, out, n_envs=n_envs)["steps_per_second"]
+        return train(steps, 0, out, n_envs=n_envs, eval_every=0, checkpoint_every=0)["steps_per_second"]
 
 
 def main() -> None:
@@ -42,11 +43,12 @@ def main() -> None:
     print(f"eval, frontier explorer, default config, {args.max_steps}-step episodes:")
     print(f"  1 worker  {one:7.1f} episodes/min")
     print(f"  2 workers {two:7.1f} episodes/min   ratio {two / one:.2f}x")
-    p1 = ppo_steps_per_second(1, args.ppo_steps)
-    p2 = ppo_steps_per_second(2, args.ppo_steps)
-    print("PPO training (MLP on the flat observation, default config):")
-    print(f"  1 env  {p1:7.1f} steps/s")
-    print(f"  2 envs {p2:7.1f} steps/s   ratio {p2 / p1:.2f}x")
+    print("PPO training (slam-gym train's recipe: CNN on local_map, random buildings, feature SLAM):")
+    one = ppo_steps_per_second(1, args.ppo_steps)
+    print(f"  1 env  {one:7.1f} steps/s")
+    for n in (2, 4):
+        rate = ppo_steps_per_second(n, args.ppo_steps)
+        print(f"  {n} envs {rate:7.1f} steps/s   ratio {rate / one:.2f}x")
 
 
 if __name__ == "__main__":

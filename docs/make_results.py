@@ -14,6 +14,7 @@ is exactly what its recorded outputs say.
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime
 import json
 import os
@@ -48,10 +49,10 @@ SECTIONS = {
                     [["slam-gym", "noise-sweep", "--out", "out"]],
                     ["out/summary.json", "out/fig6_table.md"], {"out/fig6_noise_sweep.png": "fig6_noise_sweep.png"}),
     "policies": ("Policies and the PPO baseline",
-                 [["slam-gym", "train", "--timesteps", "50000", "--envs", "2", "--out", "train"],
-                  ["slam-gym", "eval", "--policy", "ppo:train/ppo_model.zip,frontier,wall,plan,random",
-                   "--seeds", "0-4", "--max-steps", "1000", "--out", "out"]],
-                 ["train/ppo_model.json", "out/summary.md"], {}),
+                 [["slam-gym", "eval", "--policy", "ppo:{root}/agents/models/ppo_exploration.pt,frontier,wall,plan,random",
+                   "--layout", "office,random", "--seeds", "100-109", "--max-steps", "1000", "--out", "out"]],
+                 ["out/summary.md", "out/summary.csv", "{root}/agents/models/ppo_exploration.json"],
+                 {"{root}/agents/models/ppo_exploration_curve.png": "ppo_learning_curve.png"}),
     "env_throughput": ("Environment throughput against CarRacing-v3",
                        [[sys.executable, "{root}/benchmarks/env_throughput.py", "--seconds", "20", "--rounds", "20"]],
                        [], {}),
@@ -97,10 +98,10 @@ def run(names) -> None:
             if target.exists():
                 shutil.rmtree(target)
             target.mkdir(parents=True)
-            for rel in keep:
-                shutil.copy(Path(scratch) / rel, target / Path(rel).name)
+            for rel in keep:  # relative to the scratch folder, or {root}/... in the repository
+                shutil.copy(Path(scratch) / rel.replace("{root}", str(ROOT)), target / Path(rel).name)
             for rel, dest in figures.items():
-                shutil.copy(Path(scratch) / rel, DOCS / dest)
+                shutil.copy(Path(scratch) / rel.replace("{root}", str(ROOT)), DOCS / dest)
             (target / "stdout.txt").write_text("".join(printed))
             shown = [" ".join(_shown(part) for part in argv) for argv in commands]
             meta = {"commands": shown, "date": datetime.date.today().isoformat(), "seconds": round(seconds),
@@ -207,10 +208,23 @@ def _noise_sweep(folder):
 
 
 def _policies(folder):
-    train = json.loads((folder / "ppo_model.json").read_text())
-    return [f"PPO trained for {train['timesteps']} steps on {train['n_envs']} environments "
-            f"({train['steps_per_second']:.0f} steps/s), then evaluated with the scripted policies:", ""] + \
-        (folder / "summary.md").read_text().rstrip("\n").splitlines()
+    train = json.loads((folder / "ppo_exploration.json").read_text())
+    with open(folder / "summary.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    coverage = {(r["policy"].split(":")[0], r["layout"]): float(r["coverage"]) for r in rows}
+    ratios = [f"{layout}: {coverage[('ppo', layout)] / coverage[('random', layout)]:.2f}x the random walk, "
+              f"{coverage[('ppo', layout)] / coverage[('frontier', layout)]:.2f}x the frontier explorer"
+              for layout in ("office", "random") if ("ppo", layout) in coverage]
+    config = ",".join(f"{k}={v}" for k, v in train["env_kwargs"].items()
+                      if k not in ("observation_keys", "flatten_observation"))
+    return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "
+            f"--timesteps {train['timesteps']} --envs {train['n_envs']} --seed {train['seed']} --config {config} "
+            f"--keys {','.join(train['env_kwargs']['observation_keys'])}` in {train['train_seconds'] / 60:.0f} min "
+            f"({train['steps_per_second']:.0f} steps/s), on random buildings; it is evaluated on seeds it never "
+            "trained on, with the scripted policies:", ""] + \
+        (folder / "summary.md").read_text().rstrip("\n").splitlines() + \
+        ["", "PPO coverage: " + "; ".join(ratios) + ".", "",
+         "![PPO learning curve](ppo_learning_curve.png)"]
 
 
 RENDERERS = {"demo": _demo, "relocation": _relocation, "memory": _memory, "noise_sweep": _noise_sweep,

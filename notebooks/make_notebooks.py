@@ -274,45 +274,60 @@ NOTEBOOKS["rl_exploration.ipynb"] = [
     md("""
 # PPO exploration baseline vs scripted policies
 
-Trains a PPO policy (stable-baselines3) on `ScoutSLAM-v0` with dead-reckoning SLAM
-(`slam="odometry"`), then compares the coverage it reaches on a short episode with the random
-walk and the frontier explorer.
-
-**This is a smoke-size run (512 timesteps, 64-step training episodes): the PPO policy is
-essentially untrained.** A real baseline needs far more timesteps, e.g.
+The shipped PPO baseline (`agents/models/ppo_exploration.pt`, trained by `slam-gym train` on
+random buildings: a CNN on the egocentric `local_map` built from the SLAM's pose estimate, plus
+an MLP on the odometry and the pose uncertainty) against the random walk and the frontier
+explorer, on a random building it never trained on. The learning curve is the one recorded
+while it trained; retrain it (about an hour on two cores) with
 
 ```
-slam-gym train --timesteps 50000 --config slam=odometry
-slam-gym eval --policy ppo:out/train/ppo_model.zip,frontier,random --seeds 0-4 --config slam=odometry
+slam-gym train --timesteps 640000 --envs 2 --out out/train
+slam-gym eval --policy ppo:out/train/ppo_model.pt,frontier,random --layout office,random --seeds 100-109
 ```
 """),
     code(SETUP),
     code("""
-import tempfile
+import json
 
 from agents import evaluation, rl
 
-out = tempfile.mkdtemp(prefix="slam_gym_ppo_")
-summary = rl.train(timesteps=512, seed=0, out=out, n_envs=1, config={"slam": "odometry"}, max_episode_steps=64)
-print(f"trained for {summary['timesteps']} steps in {summary['train_seconds']:.1f} s; saved {summary['model']}")
-"""),
-    code("""
-CONFIG = {"slam": "odometry"}
-policies = [f"ppo:{summary['model']}", "random", "frontier"]
-results = {}
-for name in policies:
-    results[name] = evaluation.run_episode(name, "office", 0, CONFIG, max_steps=100)[0]
-    r = results[name]
-    print(f"{name:>40}: coverage {r['coverage']:.1%} ({r['area_seen_m2']:.1f} m^2), "
-          f"collisions {r['collisions']}, return {r['return']:.2f}")
-"""),
-    code("""
-labels = ["PPO (512 steps)" if n.startswith("ppo:") else n for n in policies]
-fig, ax = plt.subplots(figsize=(6, 3.6))
-ax.bar(labels, [100 * results[n]["coverage"] for n in policies], color=["C2", "0.6", "C0"])
-ax.set_ylabel("coverage after 100 steps (%)")
-ax.set_title("Exploration coverage, office, seed 0")
+settings = json.load(open(rl.BASELINE_MODEL[:-3] + ".json"))
+print(f"trained {settings['timesteps']} steps in {settings['train_seconds'] / 60:.0f} min on {settings['n_envs']} envs; "
+      f"observation keys {settings['env_kwargs']['observation_keys']}")
+plt.figure(figsize=(6.4, 4.2))
+plt.imshow(plt.imread(rl.BASELINE_MODEL[:-3] + "_curve.png"))
+plt.axis("off")
 plt.show()
+"""),
+    code("""
+LAYOUT, SEED, STEPS = "random", 100_005, 600  # a building no training episode saw
+results = {}
+for name in (f"ppo:{rl.BASELINE_MODEL}", "random", "frontier"):
+    results[name] = r = evaluation.run_episode(name, LAYOUT, SEED, {}, max_steps=STEPS)[0]
+    print(f"{name.split('/')[-1]:>26}: coverage {r['coverage']:.1%} ({r['area_seen_m2']:.1f} m^2), "
+          f"path {r['path_length_m']:.1f} m, collisions {r['collisions']}")
+"""),
+    code("""
+import gymnasium as gym
+
+policy = rl.PPOPolicy(rl.BASELINE_MODEL)
+env = gym.make("ScoutSLAM-v0", **{**policy.env_kwargs, "layout": LAYOUT}, render_mode="rgb_array")
+obs, info = env.reset(seed=SEED)
+for _ in range(STEPS):
+    obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+fig, ax = plt.subplots(1, 2, figsize=(10, 4.4), gridspec_kw={"width_ratios": [2.2, 1]})
+ax[0].imshow(env.render())
+ax[0].set_title(f"PPO rollout, held-out building: coverage {info['coverage']:.1%}")
+lm = obs["local_map"]
+rgb = np.zeros(lm.shape[:2] + (3,), np.uint8)
+for channel, colour in enumerate([(200, 200, 200), (220, 40, 40), (40, 200, 40), (40, 80, 255)]):
+    rgb[lm[..., channel] > 0] = colour
+ax[1].imshow(rgb)
+ax[1].set_title("its local_map (heading up)")
+for a in ax:
+    a.axis("off")
+plt.show()
+env.close()
 """),
 ]
 

@@ -35,8 +35,10 @@ from slam_gym.world import WorldConfig
 SLAM_MODES = ("ekf", "appearance", "odometry", None)
 OBSERVATION_KEYS = ("image", "odometry", "pose_estimate", "pose_uncertainty", "features", "features_mask")
 # Keys a user may add: "ranges" is the ring camera's depth (distance to the wall along every
-# ``RANGES_STRIDE``-th column), a coarse 360-degree range ring for obstacle-aware policies.
-OPTIONAL_OBSERVATION_KEYS = ("ranges",)
+# ``RANGES_STRIDE``-th column), a coarse 360-degree range ring for obstacle-aware policies;
+# "local_map" is an egocentric top-down grid built from the pose estimate and the robot's own
+# readings (``slam_gym.envs.local_map``), for exploration policies.
+OPTIONAL_OBSERVATION_KEYS = ("ranges", "local_map")
 RANGES_STRIDE = 4
 RENDER_MODES = (None, "rgb_array", "human")
 
@@ -86,6 +88,8 @@ class EnvConfig:
     reward_exploration: reward per square metre of newly seen floor; reward_collision: penalty
         per step in contact with a wall; reward_map_error: penalty per metre of map-error growth.
     max_episode_steps: truncation inside the env (None: only the registered TimeLimit, 1000).
+    local_map_size: cells per side of the ``local_map`` observation (even, 8 to 256).
+    local_map_resolution: metres per ``local_map`` cell (0.02 to 2).
     render_mode: None, "rgb_array" (top-down frame with the ring strip) or "human" (a window).
     report_timing: add wall-clock ``slam_ms`` and ``step_ms`` to info (not deterministic).
     """
@@ -96,6 +100,8 @@ class EnvConfig:
     reward_collision: float = 0.1
     reward_map_error: float = 1.0
     max_episode_steps: int | None = None
+    local_map_size: int = 64
+    local_map_resolution: float = 0.15
     render_mode: str | None = None
     report_timing: bool = False
 
@@ -113,6 +119,12 @@ class EnvConfig:
         check.number("reward_collision", self.reward_collision)
         check.number("reward_map_error", self.reward_map_error)
         check.optional_integer("max_episode_steps", self.max_episode_steps, 1)
+        check.integer("local_map_size", self.local_map_size, 8, 256)
+        if self.local_map_size % 2:
+            raise ValueError(f"local_map_size={self.local_map_size!r} must be even (the robot sits at the centre)")
+        object.__setattr__(self, "local_map_size", int(self.local_map_size))
+        object.__setattr__(self, "local_map_resolution",
+                           check.number("local_map_resolution", self.local_map_resolution, 0.02, 2.0))
         check.choice("render_mode", self.render_mode, RENDER_MODES)
         check.flag("report_timing", self.report_timing)
 

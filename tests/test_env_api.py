@@ -116,11 +116,28 @@ def test_info_keys_are_plain_finite_scalars(make_env):
     _, info = env.reset(seed=0)
     infos = [info] + [i for _, _, i in drive(env, 30)]
     for info in infos:
-        for key in ("map_error", "pose_error", "heading_error", "nees", "coverage"):
+        for key in ("map_error", "pose_error", "heading_error", "nees", "coverage", "coverage_m2", "path_length"):
             assert isinstance(info[key], float) and np.isfinite(info[key]), key
         for key in ("n_features", "n_forgotten", "n_false_associations"):
             assert isinstance(info[key], int), key
         assert isinstance(info["kidnapped"], bool) and isinstance(info["relocalized"], bool)
+
+
+def test_path_length_and_area_seen_are_the_true_travel_and_floor(make_env):
+    env = make_env()
+    _, info = env.reset(seed=0)
+    assert info["path_length"] == 0.0
+    start = info["true_pose"]
+    for _ in range(40):  # straight along the office's south corridor, nothing in the way
+        _, _, _, _, info = env.step(np.array([1.0, 1.0]))
+    travelled = np.hypot(*(info["true_pose"][:2] - start[:2]))
+    assert not info["collision"] and 0.9 < travelled < 1.1
+    assert info["path_length"] == pytest.approx(travelled, rel=1e-3)  # a straight path
+    env.unwrapped.teleport(12.0, 7.0, 0.0)
+    _, _, _, _, jumped = env.step(np.array([1.0, 1.0]))
+    assert jumped["kidnapped"] and jumped["path_length"] - info["path_length"] < 0.03  # the teleport is not travel
+    grid = env.unwrapped.world.occupancy
+    assert jumped["coverage_m2"] == pytest.approx(jumped["coverage"] * grid.reachable.sum() * grid.cell_area)
 
 
 def test_odometry_mode_drifts_and_oracle_mode_is_exact(make_env):

@@ -102,23 +102,96 @@ def test_training_on_spawned_environments_from_the_command_line(tmp_path):
                            "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64]",
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert (tmp_path / "ppo_model.zip").is_file() and (tmp_path / "ppo_model.json").is_file()
+    assert (tmp_path / "ppo_model.pt").is_file() and (tmp_path / "ppo_model.json").is_file()
 
 
 def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
+    """The recipe end to end at smoke size: local-map CNN, held-out evaluation, checkpoint,
+    learning curve, resume, then the weights-only model loads and acts in ``slam-gym eval``."""
     pytest.importorskip("stable_baselines3")
     from agents.rl import PPOPolicy
 
     out = tmp_path / "ppo"
-    assert main(["train", "--timesteps", "256", "--envs", "1", "--max-steps", "64", "--config",
-                 "slam=odometry,camera_shape=[36,64]", "--out", str(out)]) == 0
-    assert not [p for p in os.listdir(out) if p.startswith(".ppo-")]  # no half-written temp file
-    policy = PPOPolicy(str(out / "ppo_model.zip"))
+    fast = ["--envs", "1", "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64],layout=random",
+            "--eval-every", "512", "--checkpoint-every", "512", "--out", str(out)]
+    assert main(["train", "--timesteps", "512"] + fast) == 0
+    assert not [p for p in os.listdir(out) if p.startswith(".")]  # no half-written temp file
+    for name in ("ppo_model.pt", "ppo_model.json", "checkpoint.pt", "eval.csv", "progress.csv", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    evaluated = (out / "eval.csv").read_text().splitlines()
+    assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + 4
+    assert main(["train", "--timesteps", "1024", "--resume"] + fast) == 0  # continues to 1024 in all
+    assert json.loads((out / "ppo_model.json").read_text())["timesteps"] == 1024
+    assert len((out / "eval.csv").read_text().splitlines()) == 1 + 8
+    policy = PPOPolicy(str(out / "ppo_model.pt"))
     import gymnasium as gym
 
     env = gym.make("ScoutSLAM-v0", **policy.env_kwargs)
     obs, info = env.reset(seed=0)
+    assert "local_map" in obs
     action = policy.act(obs, info)
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
-    assert main(["eval", "--policy", f"ppo:{out / 'ppo_model.zip'}", "--seeds", "0", "--workers", "1",
+    assert main(["eval", "--policy", f"ppo:{out / 'ppo_model.pt'}", "--seeds", "0", "--workers", "1",
                  "--out", str(tmp_path / "ev")] + FAST) == 0
+
+
+class _Payload:
+    """Pickles to a call that creates a file: what a crafted model file can do to a pickle loader."""
+
+    def __init__(self, target):
+        self.target = target
+
+    def __reduce__(self):
+        return (open, (self.target, "w"))
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_loading_a_model_never_runs_code_from_it(tmp_path):
+    """A crafted ``ppo_model.pt`` (a pickle that opens a file when loaded) is refused by the
+    weights-only loader; a pickled ``.zip`` needs ``--trust-pickle``."""
+    pytest.importorskip("stable_baselines3")
+    import pickle
+
+    from agents.rl import PPOPolicy
+
+    target = tmp_path / "pwned"
+    settings = {"env_kwargs": {"observation_keys": ["pose_estimate", "odometry"], "flatten_observation": True,
+                               "slam": "odometry"}, "policy_type": "mlp"}
+    (tmp_path / "m.json").write_text(json.dumps(settings))
+    with open(tmp_path / "m.pt", "wb") as fh:
+        pickle.dump({"policy": _Payload(str(target))}, fh)
+    with pytest.raises(ValueError, match="does not hold this model's weights"):
+        PPOPolicy(str(tmp_path / "m.pt"))
+    assert not target.exists()
+    (tmp_path / "z.json").write_text(json.dumps(settings))
+    (tmp_path / "z.zip").write_bytes(b"PK")
+    with pytest.raises(ValueError, match="trust-pickle"):
+        PPOPolicy(str(tmp_path / "z.zip"))
+    with pytest.raises(SystemExit, match="trust-pickle"):
+        main(["eval", "--policy", f"ppo:{tmp_path / 'z.zip'}", "--out", str(tmp_path / "ev")])
+
+
+def test_exploration_speed_is_measured_against_the_frontier_explorer_on_the_same_episode():
+    from agents.evaluation import CURVE_STRIDE, markdown_table, summarize
+
+    def row(policy, seed, curve):
+        return {"policy": policy, "layout": "office", "seed": seed, "config": {}, "max_steps": 100,
+                "coverage": curve[-1], "coverage_curve": curve, "area_seen_m2": 1.0, "path_length_m": 2.0,
+                "final_map_error": 0.0, "mean_map_error": 0.0, "final_pose_error": 0.0, "collisions": 0,
+                "relocations": 0, "false_associations": 0, "steps_per_second": 1.0}
+
+    rows = [row("frontier", 0, [0.0, 0.1, 0.2, 0.4]), row("frontier", 1, [0.0, 0.2, 0.2, 0.2]),
+            row("random", 0, [0.0, 0.05, 0.2, 0.3]), row("random", 1, [0.0, 0.0, 0.1, 0.15])]
+    by_policy = {s["policy"]: s for s in summarize(rows)}
+    walk = by_policy["random"]
+    assert walk["reference"] == "frontier"
+    # seed 0: 50% of 0.4 = 0.2 at point 2; seed 1: 50% of 0.2 = 0.1 at point 2.
+    assert walk["steps_to_50"] == 2 * CURVE_STRIDE and walk["reached_50"] == 1.0
+    # 90%: seed 0 needs 0.36 (never), seed 1 needs 0.18 (never: 0.15 at the end).
+    assert walk["steps_to_90"] is None and walk["reached_90"] == 0.0
+    assert by_policy["frontier"]["steps_to_90"] == (3 + 1) / 2 * CURVE_STRIDE
+    assert "never" in markdown_table(summarize(rows))
+    alone = summarize(rows[2:])[0]  # no frontier run: the reachable floor is the reference
+    assert alone["reference"] == "floor" and alone["steps_to_50"] is None
+
+

@@ -2,10 +2,10 @@
 
 Keys (``EnvConfig.observation_keys``): ``image`` (ring camera), ``odometry`` (this step's encoder
 increment), ``pose_estimate`` and ``pose_uncertainty`` (the SLAM's pose and the square roots of its
-covariance diagonal), ``features`` / ``features_mask`` (the padded scan), and the opt-in ``ranges``
-(ring-camera depth every ``RANGES_STRIDE``-th column). Every value is clipped into its space, so an
-observation is always inside ``observation_space``. The flat form concatenates the keys in their
-configured order as float32, with the image scaled to [0, 1].
+covariance diagonal), ``features`` / ``features_mask`` (the padded scan), and the opt-in ``ranges`` (ring-camera depth
+every ``RANGES_STRIDE``-th column) and ``local_map`` (``slam_gym.envs.local_map``). Every value is
+clipped into its space, so an observation is always inside ``observation_space``. The flat form concatenates the keys in their
+configured order as float32, with the image and the local map scaled to [0, 1].
 """
 
 from __future__ import annotations
@@ -14,10 +14,12 @@ import numpy as np
 from gymnasium import spaces
 
 from slam_gym.config import RANGES_STRIDE, Configs
+from slam_gym.envs.local_map import CHANNELS as LOCAL_MAP_CHANNELS
 
 POSE_BOUND = 1e4  # m (and rad): pose estimates and SDs beyond this are clipped
 ODOMETRY_BOUND = 10.0  # m (and rad) per step
 BAR_LENGTH_BOUND = 5.0  # m
+_PIXEL_KEYS = ("image", "local_map")  # uint8 in 0..255, scaled to [0, 1] when flattened
 
 
 class ObservationBuilder:
@@ -28,6 +30,7 @@ class ObservationBuilder:
         self.flatten = configs.env.flatten_observation
         k = configs.sensor.max_detections
         h, w = configs.camera.shape
+        m = configs.env.local_map_size
         self.max_detections = k
         self.feature_low = np.tile(np.array([0.0, -np.pi, -np.pi / 2, 0.0], np.float32), k)
         self.feature_high = np.tile(
@@ -40,6 +43,7 @@ class ObservationBuilder:
             "features": spaces.Box(self.feature_low, self.feature_high, dtype=np.float32),
             "features_mask": spaces.MultiBinary(k),
             "ranges": spaces.Box(0.0, configs.camera.max_range, (w // RANGES_STRIDE,), np.float32),
+            "local_map": spaces.Box(0, 255, (m, m, len(LOCAL_MAP_CHANNELS)), np.uint8),
         }
         self.dict_space = spaces.Dict({key: every[key] for key in self.keys})
         if self.flatten:
@@ -52,7 +56,7 @@ class ObservationBuilder:
         lows, highs = [], []
         for key in self.keys:  # the order ``build`` concatenates in
             space = self.dict_space[key]
-            if key == "image":
+            if key in _PIXEL_KEYS:
                 lows.append(np.zeros(space.shape).ravel())
                 highs.append(np.ones(space.shape).ravel())
             elif isinstance(space, spaces.MultiBinary):
@@ -63,9 +67,9 @@ class ObservationBuilder:
                 highs.append(space.high.ravel())
         return np.concatenate(lows).astype(np.float32), np.concatenate(highs).astype(np.float32)
 
-    def build(self, image, odometry, pose, covariance, rows, ranges):
+    def build(self, image, odometry, pose, covariance, rows, ranges, local_map=None):
         """The observation from this step's ring image, encoder increment, SLAM pose and covariance,
-        scan rows (m, 4) and ranges."""
+        scan rows (m, 4), ranges and local map (None unless it is a key)."""
         k = self.max_detections
         n = min(len(rows), k)
         feats = np.zeros((k, 4), dtype=np.float32)
@@ -80,11 +84,12 @@ class ObservationBuilder:
             "features": np.minimum(np.maximum(feats.ravel(), self.feature_low), self.feature_high),
             "features_mask": mask,
             "ranges": ranges,
+            "local_map": local_map,
         }
         obs = {key: values[key] for key in self.keys}
         if not self.flatten:
             return obs
-        parts = [(obs[key].astype(np.float32) / 255.0).ravel() if key == "image" else obs[key].astype(np.float32).ravel()
+        parts = [(obs[key].astype(np.float32) / 255.0).ravel() if key in _PIXEL_KEYS else obs[key].astype(np.float32).ravel()
                  for key in self.keys]
         return np.concatenate(parts)
 

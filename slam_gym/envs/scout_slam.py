@@ -12,6 +12,7 @@ import numpy as np
 from slam_gym import metrics
 from slam_gym.config import RANGES_STRIDE, Configs, make_configs
 from slam_gym.envs.coverage import CoverageMap
+from slam_gym.envs.local_map import RAY_STRIDE, LocalMap
 from slam_gym.envs.observation import ObservationBuilder
 from slam_gym.envs.slam_adapters import make_adapter
 from slam_gym.ground_truth import MapView
@@ -60,9 +61,15 @@ class ScoutSLAMEnv(gym.Env):
     | features | Box((4 K,), float32) | K padded scan rows [range, bearing, bar angle, bar length] |
     | features_mask | MultiBinary(K) | which rows are real detections |
     | ranges (opt-in) | Box(0, 40, (W / 4,), float32) | ring-camera depth every 4th column, from column 0 |
+    | local_map (opt-in) | Box(0, 255, (M, M, 4), uint8) | egocentric heading-up map: free, obstacle, track, features |
+
+    ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m) is drawn
+    only from what the robot knows: its ring readings laid out from the SLAM's pose *estimate*,
+    the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
+    the estimate and is exact with ``slam=None``.
 
     ``flatten_observation=True`` gives one float32 ``Box`` of the same keys in the same order
-    instead (the image scaled to [0, 1]), for MLP policies.
+    instead (the image and the local map scaled to [0, 1]), for MLP policies.
 
     ## Rewards
 
@@ -104,7 +111,8 @@ class ScoutSLAMEnv(gym.Env):
       ``slam_gym.config``);
     - environment (``EnvConfig``): ``observation_keys``, ``flatten_observation``,
       ``reward_exploration``, ``reward_collision``, ``reward_map_error``, ``max_episode_steps``,
-      ``render_mode`` (None, "rgb_array", "human"), ``report_timing``.
+      ``local_map_size``, ``local_map_resolution``, ``render_mode`` (None, "rgb_array", "human"),
+      ``report_timing``.
 
     ## Reset Arguments
 
@@ -130,13 +138,15 @@ class ScoutSLAMEnv(gym.Env):
       own evidence: what an agent that relocates actively needs; always False for the appearance,
       odometry and oracle modes).
     - ``collision`` (in contact with a wall: the bumper), ``coverage`` (seen share of the
-      reachable floor), ``true_pose``.
+      reachable floor), ``coverage_m2`` (seen reachable floor, m^2), ``path_length`` (m the robot
+      truly travelled this episode), ``true_pose``.
     - with ``report_timing=True`` also ``slam_ms`` and ``step_ms`` (wall clock, so off by default).
 
     ## Public Methods and Attributes
 
     ``teleport(x, y, theta)``, ``sample_free_pose(rng)``, ``estimated_map()``, ``world``,
-    ``camera``, ``true_pose``, ``slam``, ``trace``, ``coverage``, ``configs``; ``slam_input``
+    ``camera``, ``true_pose``, ``slam``, ``trace``, ``coverage``, ``local_map`` (None unless it is an
+    observation key), ``configs``; ``slam_input``
     (``slam_gym.slam_trace.SLAMInput``: what the SLAM was given this step, with the truth beside
     it), ``slam_start`` and ``slam_seed`` (the SLAM's start pose and random seed this episode),
     which ``slam_gym.wrappers.RecordSLAMTrace`` writes to a trace file for ``slam-gym replay``.
@@ -152,7 +162,9 @@ class ScoutSLAMEnv(gym.Env):
       observation holds that scan), wall contacts correct the odometry's mean, the filter uses
       first-estimate Jacobians, ambiguous observations become candidates and duplicate features
       are merged; ``info`` gained ``slam_lost`` and ``n_duplicate_features`` and the environment
-      ``slam_input``, ``slam_seed``, ``slam_start``.
+      ``slam_input``, ``slam_seed``, ``slam_start``. The opt-in ``local_map`` observation, the
+      ``local_map_size`` and ``local_map_resolution`` keywords and ``info["coverage_m2"]`` and
+      ``info["path_length"]`` were added; the default observation and every estimate are unchanged.
 
     ## References
 
@@ -179,6 +191,7 @@ class ScoutSLAMEnv(gym.Env):
         self.slam_seed: int | None = None
         self.slam_start: np.ndarray | None = None
         self.coverage: CoverageMap | None = None
+        self.local_map: LocalMap | None = None
         self._window = None
         self._steps = 0
 
@@ -215,7 +228,14 @@ class ScoutSLAMEnv(gym.Env):
         self._odometry = np.zeros(3)
         self.coverage.mark(self._robot.pose, cast)
         self._map_error = 0.0
+        self._path_length = 0.0
+        self._last_xy = (pose[0], pose[1])  # path_length counts travel, not teleports
         info = self._info(out, collided=False, kidnapped=False)
+        if "local_map" in cfg.env.observation_keys:
+            self.local_map = LocalMap(cfg.env.local_map_size, cfg.env.local_map_resolution, cfg.sensor.max_range,
+                                      self._camera.ray_angles(0.0)[::RAY_STRIDE])
+            self.local_map.reset(out.pose)
+            self.local_map.integrate(out.pose, cast[1][::RAY_STRIDE])
         return self._observation(out, rows), info
 
     def step(self, action):
@@ -238,8 +258,12 @@ class ScoutSLAMEnv(gym.Env):
         kidnapped = self._kidnap_pending
         self._kidnap_pending = False
         self._steps += 1
+        self._path_length += math.hypot(pose[0] - self._last_xy[0], pose[1] - self._last_xy[1])
+        self._last_xy = (pose[0], pose[1])
         previous_map_error = self._map_error
         info = self._info(out, collided=motion.collided, kidnapped=kidnapped, truth=pose)
+        if self.local_map is not None:
+            self.local_map.integrate(out.pose, cast[1][::RAY_STRIDE])
         self.trace.record(pose, out.pose, out.relocalized)
         cfg = self.configs.env
         reward = (
@@ -287,6 +311,7 @@ class ScoutSLAMEnv(gym.Env):
         self._require_reset("teleport()")
         pose = self._checked_pose(x, y, theta)
         self._robot.set_pose(*pose)
+        self._last_xy = pose[:2]
         self._kidnap_pending = True
         self.trace.kidnaps.append(np.array(pose[:2]))
 
@@ -387,7 +412,7 @@ class ScoutSLAMEnv(gym.Env):
     def _info(self, out, collided: bool, kidnapped: bool, truth=None) -> dict:
         truth = self._robot.pose if truth is None else truth  # pymunk's pose read is not free
         err = metrics.pose_error(out.pose, truth)
-        view = self.estimated_map()
+        view = self._view = self.estimated_map()
         self._map_error = metrics.map_rmse(view.positions, view.true_positions)
         return {
             "map_error": self._map_error,
@@ -403,8 +428,12 @@ class ScoutSLAMEnv(gym.Env):
             "nees": metrics.nees(err, out.covariance),
             "collision": bool(collided),
             "coverage": self.coverage.fraction,
+            "coverage_m2": self.coverage.area_seen,
+            "path_length": float(self._path_length),
             "true_pose": truth.astype(np.float64),
         }
 
     def _observation(self, out, rows):
-        return self._observations.build(self._image, self._odometry, out.pose, out.covariance, rows, self._ranges)
+        local = None if self.local_map is None else self.local_map.observation(out.pose, self._view.positions)
+        return self._observations.build(self._image, self._odometry, out.pose, out.covariance, rows, self._ranges,
+                                        local)

@@ -1,0 +1,151 @@
+"""The ``local_map`` observation: an egocentric, heading-up top-down grid of what the robot knows.
+
+Exploration agents act on a map built from their own pose estimate (Chaplot et al., "Learning to
+Explore using Active Neural SLAM", ICLR 2020, Sec. 3: the egocentric map the policy reads). This
+one is built only from the robot's knowledge, never from the ground truth:
+
+- every step, the ring camera's depth along every ``RAY_STRIDE``-th column (the robot's own
+  reading, as in the ``ranges`` observation) is laid out from the SLAM's pose *estimate* into a
+  memory grid in the map frame: cells along a ray within ``sensor_range`` become *free*, the ray's
+  end within that range *obstacle*, and the estimated position joins the *track*;
+- the observation crops that memory around the estimated pose, rotated so that the estimated
+  heading points up, and adds the SLAM's mapped features (its estimated positions) in that frame.
+
+So under ``slam="odometry"`` the map drifts with the dead-reckoned estimate (old walls are drawn
+where the robot believed it was), under ``slam=None`` (oracle pose) it is exact up to the cells,
+and after a relocation the memory stays where it was drawn. The memory grid grows (doubling) to
+hold whatever the estimate reaches, so its cost does not depend on the building's size.
+
+Layout: ``(size, size, 4)`` uint8, values 0 or 255, channels ``CHANNELS``. Row 0 is the far
+ahead edge, the last column the robot's right; the robot stands at the centre (between cells
+``size/2 - 1`` and ``size/2``), ``resolution`` metres per cell.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CHANNELS = ("free", "obstacle", "track", "features")
+RAY_STRIDE = 2  # every 2nd ring-camera column: 128 rays, about one cell apart at 3 m
+_INITIAL_CELLS = 128  # the memory's first side length; it doubles when the estimate leaves it
+MAX_CELLS = 8192  # the memory's largest side (1.2 km at 0.15 m); what falls beyond is not drawn
+
+
+_FREE, _OBSTACLE, _TRACK = np.uint8(1), np.uint8(2), np.uint8(4)  # bits of a memory cell
+# A memory cell's bits -> its (free, obstacle, track, features) channels, 0 or 255.
+_CHANNELS_OF = np.array([[255 * ((code >> bit) & 1) for bit in range(3)] + [0] for code in range(8)], np.uint8)
+
+
+class LocalMap:
+    """One episode's memory grid and its egocentric crop.
+
+    Parameters
+    ----------
+    size : cells per side of the observation (even).
+    resolution : metres per cell.
+    sensor_range : how far along a ray cells are marked (the feature sensor's range, like coverage).
+    ray_angles : (R,) the rays' directions relative to the heading (radians).
+    """
+
+    def __init__(self, size: int, resolution: float, sensor_range: float, ray_angles: np.ndarray):
+        self.size, self.resolution, self.sensor_range = int(size), float(resolution), float(sensor_range)
+        angles = np.asarray(ray_angles, dtype=float)
+        self._ray_cos, self._ray_sin = np.cos(angles), np.sin(angles)
+        # Samples one cell apart along a ray (in cells): a cell a diagonal ray steps over is
+        # crossed by its neighbours and by the next scans, which overlap this one almost wholly
+        # (over 600 frontier steps half-cell sampling marks 0.06% more cells).
+        self._along = np.arange(0.0, self.sensor_range / self.resolution, 1.0)
+        centres = self.size / 2 - np.arange(self.size) - 0.5  # cells: forward by row, left by column
+        self._forward = np.repeat(centres, self.size)  # (S*S,) cell centres in the robot frame, in cells
+        self._left = np.tile(centres, self.size)
+        # The crop and the rays reach this far from the pose (m): the memory always holds it.
+        self._reach = max((self.size / 2 + 1) * np.sqrt(2.0) * self.resolution, self.sensor_range + self.resolution)
+        self._corners = np.array([0, self.size - 1, self.size * (self.size - 1), self.size * self.size - 1])
+        self.memory = None
+
+    def reset(self, position) -> None:
+        """Clear the memory, centring a new grid on ``position`` (the start estimate)."""
+        n = _INITIAL_CELLS
+        self.memory = np.zeros((n, n), dtype=np.uint8)  # bits _FREE | _OBSTACLE | _TRACK; [row = y, col = x]
+        self.origin = np.asarray(position, dtype=float)[:2] - 0.5 * n * self.resolution
+
+    def integrate(self, pose, distances: np.ndarray) -> None:
+        """Lay the rays' ``distances`` (R,) out from the estimated ``pose`` into the memory."""
+        x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
+        c, s = np.cos(theta), np.sin(theta)
+        cos = c * self._ray_cos - s * self._ray_sin  # the rays' directions in the map frame
+        sin = s * self._ray_cos + c * self._ray_sin
+        reach = np.minimum(distances, self.sensor_range)
+        hit = distances <= self.sensor_range
+        # Every sample lies within sensor_range of the pose, and the crop within _reach of it.
+        r = self._reach
+        fits = self._fit(x - r, y - r, x + r, y + r)
+        n = self.memory.shape[0]
+        inv = 1.0 / self.resolution
+        col0, row0 = (x - self.origin[0]) * inv, (y - self.origin[1]) * inv
+        inside = self._along[None, :] < (reach * inv - 0.5)[:, None]  # stop half a cell short of the wall
+        cols = col0 + self._along[None, :] * cos[:, None]
+        rows = row0 + self._along[None, :] * sin[:, None]
+        end_cols = col0 + distances[hit] * inv * cos[hit]
+        end_rows = row0 + distances[hit] * inv * sin[hit]
+        flat = self.memory.reshape(-1)
+        if fits:
+            flat[rows[inside].astype(np.intp) * n + cols[inside].astype(np.intp)] |= _FREE
+            flat[end_rows.astype(np.intp) * n + end_cols.astype(np.intp)] |= _OBSTACLE
+            flat[int(row0) * n + int(col0)] |= _TRACK
+        else:  # the memory is full: draw only what falls inside its border
+            for rs, cs, bit in ((rows[inside], cols[inside], _FREE), (end_rows, end_cols, _OBSTACLE),
+                                (np.array([row0]), np.array([col0]), _TRACK)):
+                keep = (rs >= 1) & (rs < n - 1) & (cs >= 1) & (cs < n - 1)
+                flat[rs[keep].astype(np.intp) * n + cs[keep].astype(np.intp)] |= bit
+
+    def observation(self, pose, features: np.ndarray) -> np.ndarray:
+        """The ``(size, size, 4)`` uint8 crop around the estimated ``pose``, heading up, with the
+        estimated ``features`` (n, 2), map frame."""
+        x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
+        c, s = np.cos(theta), np.sin(theta)
+        n = self.memory.shape[0]
+        col0 = (x - self.origin[0]) / self.resolution
+        row0 = (y - self.origin[1]) / self.resolution
+        cols = col0 + c * self._forward - s * self._left
+        rows = row0 + s * self._forward + c * self._left
+        if self._holds(rows[self._corners], cols[self._corners]):  # always, unless the memory is full
+            codes = self.memory.ravel()[rows.astype(np.intp) * n + cols.astype(np.intp)]
+        else:
+            keep = (rows >= 0) & (rows < n) & (cols >= 0) & (cols < n)
+            codes = np.zeros(len(rows), np.uint8)
+            codes[keep] = self.memory[rows[keep].astype(np.intp), cols[keep].astype(np.intp)]
+        out = np.take(_CHANNELS_OF, codes, axis=0)  # (S*S, 4)
+        if len(features):
+            dx, dy = features[:, 0] - x, features[:, 1] - y
+            forward, left = c * dx + s * dy, -s * dx + c * dy
+            half = self.size / 2
+            r = np.floor(half - forward / self.resolution).astype(np.intp)
+            k = np.floor(half - left / self.resolution).astype(np.intp)
+            keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
+            out[r[keep] * self.size + k[keep], 3] = 255
+        return out.reshape(self.size, self.size, 4)
+
+    def _holds(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+        """Whether the crop's corner cells (``rows``, ``cols``: the extremes of a rotated square)
+        fall inside the memory."""
+        n = self.memory.shape[0]
+        return bool(rows.min() >= 0 and cols.min() >= 0 and rows.max() < n and cols.max() < n)
+
+    def _fit(self, x_lo: float, y_lo: float, x_hi: float, y_hi: float) -> bool:
+        """Grow the memory (doubling, centred) until the box falls inside its border (one cell,
+        never marked); False if it would need more than ``MAX_CELLS`` a side."""
+        n = self.memory.shape[0]
+        margin = self.resolution
+        while True:
+            lo_x, lo_y = self.origin + margin
+            span = n * self.resolution - 2 * margin
+            if x_lo >= lo_x and y_lo >= lo_y and x_hi < lo_x + span and y_hi < lo_y + span:
+                return True
+            if n >= MAX_CELLS:
+                return False
+            grown = np.zeros((2 * n, 2 * n), dtype=np.uint8)
+            grown[n // 2:n // 2 + n, n // 2:n // 2 + n] = self.memory
+            self.memory = grown
+            self.origin = self.origin - 0.5 * n * self.resolution
+            n *= 2

@@ -1,0 +1,151 @@
+"""The ``local_map`` observation: egocentric, heading up, built from the pose estimate and the
+robot's own ring readings; exact with the oracle pose, drifting with dead reckoning."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents.policies import RandomWalk
+from slam_gym.envs.local_map import CHANNELS, MAX_CELLS, LocalMap
+
+KEYS = ("local_map", "pose_estimate", "ranges")
+
+
+def _drive(env, steps: int, seed: int = 0):
+    policy = RandomWalk(seed=seed)
+    obs, info = env.reset(seed=seed)
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+    return obs, info
+
+
+def _world_points(local_map: np.ndarray, channel: int, pose, resolution: float) -> np.ndarray:
+    """Centres of the set cells of one channel, placed in the world from ``pose``."""
+    size = local_map.shape[0]
+    r, k = np.nonzero(local_map[:, :, channel])
+    forward = (size / 2 - r - 0.5) * resolution
+    left = (size / 2 - k - 0.5) * resolution
+    x, y, theta = pose
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([x + c * forward - s * left, y + s * forward + c * left], axis=1)
+
+
+def _distance_to_walls(points: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    a, b = walls[None, :, :2], walls[None, :, 2:]
+    ab = b - a
+    t = np.clip(np.einsum("pwk,pwk->pw", points[:, None] - a, ab) / np.maximum(np.einsum("pwk,pwk->pw", ab, ab), 1e-12),
+                0, 1)
+    nearest = a + t[..., None] * ab
+    return np.linalg.norm(points[:, None] - nearest, axis=2).min(axis=1)
+
+
+def _obstacles_on_walls(env, obs, pose) -> float:
+    """Share of the map's obstacle cells whose centre, placed from ``pose``, lies on a wall."""
+    base = env.unwrapped
+    points = _world_points(obs["local_map"], CHANNELS.index("obstacle"), pose, base.configs.env.local_map_resolution)
+    d = _distance_to_walls(points, np.asarray(base.world.walls, dtype=float))
+    # A cell centre is at most half a diagonal from the ray's end, which is on the wall's face.
+    return float(np.mean(d <= base.configs.world.wall_thickness / 2 + 0.75 * base.configs.env.local_map_resolution))
+
+
+def test_space_and_layout_of_the_local_map(make_env):
+    env = make_env(observation_keys=KEYS, local_map_size=48, local_map_resolution=0.1)
+    space = env.observation_space["local_map"]
+    assert space.shape == (48, 48, len(CHANNELS)) and space.dtype == np.uint8
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert set(np.unique(obs["local_map"])) <= {0, 255}
+    # The robot stands on its own track at the centre, on free floor.
+    centre = obs["local_map"][23:25, 23:25]
+    assert centre[..., CHANNELS.index("track")].any() and centre[..., CHANNELS.index("free")].any()
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_oracle_pose_gives_an_exact_map_and_heading_points_up(make_env):
+    env = make_env(observation_keys=KEYS, slam=None)
+    obs, info = _drive(env, 300)
+    on_walls = _obstacles_on_walls(env, obs, info["true_pose"])
+    assert on_walls > 0.99, on_walls
+    base = env.unwrapped
+    free = _world_points(obs["local_map"], CHANNELS.index("free"), info["true_pose"], base.configs.env.local_map_resolution)
+    clear = _distance_to_walls(free, np.asarray(base.world.walls, dtype=float)) > base.configs.world.wall_thickness / 2
+    assert clear.mean() > 0.97
+    # Heading up: the nearest wall straight ahead (ranges[0]) is drawn in the column above the robot.
+    size = obs["local_map"].shape[0]
+    ahead = obs["ranges"][0]
+    if ahead < 2.5:
+        row = int(size / 2 - ahead / base.configs.env.local_map_resolution)
+        column = obs["local_map"][max(row - 2, 0):row + 3, size // 2 - 2:size // 2 + 2, CHANNELS.index("obstacle")]
+        assert column.any()
+
+
+def test_dead_reckoning_map_drifts_with_the_estimate(make_env):
+    oracle = make_env(observation_keys=KEYS, slam=None, encoder_noise_deg_s=120)
+    drift = make_env(observation_keys=KEYS, slam="odometry", encoder_noise_deg_s=120)
+    obs_o, info_o = _drive(oracle, 600)
+    obs_d, info_d = _drive(drift, 600)
+    assert np.allclose(info_o["true_pose"], info_d["true_pose"])  # the same path
+    assert info_d["pose_error"] > 0.3
+    exact = _obstacles_on_walls(oracle, obs_o, info_o["true_pose"])
+    drifted = _obstacles_on_walls(drift, obs_d, info_d["true_pose"])
+    assert exact > 0.99 and drifted < exact - 0.1, (exact, drifted)
+    # The crop's frame is the estimate: placed from it, the cells land where the dead-reckoned
+    # scans drew them, off the true walls (a map drawn from the true poses would land on them).
+    in_map_frame = _obstacles_on_walls(drift, obs_d, obs_d["pose_estimate"].astype(float))
+    assert in_map_frame < exact - 0.1, in_map_frame
+    # Not the truth: the drifting map differs from the oracle's along the same path.
+    assert (obs_o["local_map"] != obs_d["local_map"]).mean() > 0.05
+
+
+def test_mapped_features_are_the_slam_estimates():
+    env = gym.make("ScoutSLAM-v0", observation_keys=KEYS)
+    obs, info = _drive(env, 200)
+    base = env.unwrapped
+    resolution = base.configs.env.local_map_resolution
+    points = _world_points(obs["local_map"], CHANNELS.index("features"), obs["pose_estimate"].astype(float), resolution)
+    estimated = base.estimated_map().positions
+    assert len(points) > 5
+    nearest = np.linalg.norm(points[:, None] - estimated[None], axis=2).min(axis=1)
+    assert np.all(nearest <= 0.75 * resolution)
+    env.close()
+
+
+def test_same_seed_same_local_map(make_env):
+    a, _ = _drive(make_env(observation_keys=KEYS), 100, seed=3)
+    b, _ = _drive(make_env(observation_keys=KEYS), 100, seed=3)
+    assert np.array_equal(a["local_map"], b["local_map"])
+
+
+def test_flat_observation_scales_the_local_map(make_env):
+    flat = make_env(observation_keys=("local_map", "odometry"), flatten_observation=True, local_map_size=16)
+    dict_env = make_env(observation_keys=("local_map", "odometry"), local_map_size=16)
+    f, _ = flat.reset(seed=1)
+    d, _ = dict_env.reset(seed=1)
+    assert f.shape == (16 * 16 * 4 + 3,) and flat.observation_space.contains(f)
+    assert np.allclose(f[:-3], d["local_map"].ravel() / 255.0)
+
+
+def test_memory_grows_with_the_estimate_and_stays_bounded():
+    angles = np.linspace(0, 2 * np.pi, 128, endpoint=False)
+    lm = LocalMap(32, 0.15, 3.0, angles)
+    lm.reset((0.0, 0.0))
+    lm.integrate((0.0, 0.0, 0.0), np.full(128, 2.0))
+    lm.integrate((150.0, -80.0, 1.0), np.full(128, 2.0))  # a far estimate: the memory doubles to hold it
+    view = lm.observation((150.0, -80.0, 1.0), np.zeros((0, 2)))
+    assert view[..., CHANNELS.index("obstacle")].any() and lm.memory.shape[0] > 128
+    back = lm.observation((0.0, 0.0, 0.0), np.zeros((0, 2)))
+    assert back[..., CHANNELS.index("obstacle")].any()  # what was drawn first is still there
+    lm.integrate((1e7, 1e7, 0.0), np.full(128, 2.0))  # beyond MAX_CELLS: not drawn, no crash
+    assert lm.memory.shape[0] <= MAX_CELLS
+    assert not lm.observation((1e7, 1e7, 0.0), np.zeros((0, 2))).any()
+
+
+@pytest.mark.parametrize("kwargs, name", [({"local_map_size": 63}, "local_map_size"),
+                                          ({"local_map_size": 4}, "local_map_size"),
+                                          ({"local_map_resolution": 0.0}, "local_map_resolution"),
+                                          ({"local_map_size": True}, "local_map_size")])
+def test_bad_local_map_settings_are_named(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        gym.make("ScoutSLAM-v0", observation_keys=KEYS, **kwargs)
