@@ -16,7 +16,9 @@ The recipe (``train``; ``slam-gym train``):
   ``eval_every`` steps, the deterministic policy's coverage on held-out seeds ``EVAL_SEEDS`` of
   the office and of random buildings, seeds that training never resets with) and
   ``learning_curve.png``;
-- ``checkpoint.pt`` every ``checkpoint_every`` steps; ``resume=True`` continues from it.
+- ``checkpoint.pt`` every ``checkpoint_every`` steps; ``resume=True`` continues from it;
+- ``ppo_model.pt``, the policy at the end, and ``best_model.pt``, the policy with the best mean
+  coverage on the validation seeds (model selection; the reported evaluation runs on other seeds).
 
 Model files: ``ppo_model.pt`` holds only tensors (the policy's ``state_dict``), read with
 ``torch.load(weights_only=True)``, which cannot run code; ``ppo_model.json`` holds the
@@ -122,7 +124,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     meta = {"env_kwargs": {k: list(v) if isinstance(v, tuple) else v for k, v in kwargs.items()},
             "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": PPO_SETTINGS,
             "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs}
-    callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps)
+    callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta)
     start = time.perf_counter()
     try:
         model.learn(total_timesteps=max(timesteps - done_before, 0), progress_bar=False, callback=callback,
@@ -162,9 +164,9 @@ def _callback(*args):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Callback(BaseCallback):
-        def __init__(self, out, env_kwargs, eval_every, checkpoint_every, max_steps):
+        def __init__(self, out, env_kwargs, eval_every, checkpoint_every, max_steps, meta):
             super().__init__()
-            self.out, self.env_kwargs, self.max_steps = out, env_kwargs, max_steps
+            self.out, self.env_kwargs, self.max_steps, self.meta = out, env_kwargs, max_steps, meta
             self.eval_every, self.checkpoint_every = eval_every, checkpoint_every
             self.next_eval = self.next_checkpoint = 0
 
@@ -197,8 +199,24 @@ def _callback(*args):
                 writer.writerows(rows)
             for row in rows:
                 self.logger.record(f"eval/coverage_{row['layout']}_{row['seed']}", row["coverage"])
+            # Model selection on the held-out validation seeds (as SB3's EvalCallback keeps its
+            # best model): the final evaluation uses other seeds still.
+            mean = float(np.mean([row["coverage"] for row in rows]))
+            best = os.path.join(self.out, "best_model.pt")
+            if mean > _best_so_far(best):
+                save_policy(self.model.policy, best, {**self.meta, "selected_at": self.num_timesteps,
+                                                      "validation_coverage": mean})
 
     return Callback(*args)
+
+
+def _best_so_far(path: str) -> float:
+    """The validation coverage of the best model saved at ``path`` (-1 when there is none)."""
+    try:
+        with open(path[:-3] + ".json", encoding="utf-8") as fh:
+            return float(json.load(fh)["validation_coverage"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return -1.0
 
 
 def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps: int) -> float:

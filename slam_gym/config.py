@@ -34,6 +34,7 @@ from slam_gym.world import WorldConfig
 
 SLAM_MODES = ("ekf", "appearance", "odometry", None)
 OBSERVATION_KEYS = ("image", "odometry", "pose_estimate", "pose_uncertainty", "features", "features_mask")
+FLAT_OBSERVATION_KEYS = tuple(key for key in OBSERVATION_KEYS if key != "image")  # the flat default
 # Keys a user may add: "ranges" is the ring camera's depth (distance to the wall along every
 # ``RANGES_STRIDE``-th column), a coarse 360-degree range ring for obstacle-aware policies;
 # "local_map" is an egocentric top-down grid built from the pose estimate and the robot's own
@@ -82,9 +83,13 @@ class EnvConfig:
     """Observation, reward, episode and rendering settings of ``ScoutSLAM-v0``.
 
     observation_keys: which entries the Dict observation holds (any of ``OBSERVATION_KEYS`` and
-        ``OPTIONAL_OBSERVATION_KEYS``; the default is ``OBSERVATION_KEYS``).
-    flatten_observation: give one float32 vector of those keys instead (MLP policies; the image,
-        if kept, is scaled to [0, 1]).
+        ``OPTIONAL_OBSERVATION_KEYS``; None, the default, is ``OBSERVATION_KEYS``, and with
+        ``flatten_observation`` ``FLAT_OBSERVATION_KEYS``: without the image, whose 30,720 float32
+        values would swamp a flat vector and an off-policy replay buffer).
+    flatten_observation: give one float32 vector of those keys instead (MLP policies): the Dict
+        observation's values in its space's (sorted) key order, as Gymnasium's
+        ``FlattenObservation`` gives them, except that the uint8 image and local map are scaled
+        to [0, 1].
     reward_exploration: reward per square metre of newly seen floor; reward_collision: penalty
         per step in contact with a wall; reward_map_error: penalty per metre of map-error growth.
     max_episode_steps: truncation inside the env (None: only the registered TimeLimit, 1000).
@@ -94,7 +99,7 @@ class EnvConfig:
     report_timing: add wall-clock ``slam_ms`` and ``step_ms`` to info (not deterministic).
     """
 
-    observation_keys: tuple[str, ...] = OBSERVATION_KEYS
+    observation_keys: tuple[str, ...] | None = None
     flatten_observation: bool = False
     reward_exploration: float = 1.0
     reward_collision: float = 0.1
@@ -106,7 +111,10 @@ class EnvConfig:
     report_timing: bool = False
 
     def __post_init__(self) -> None:
+        check.flag("flatten_observation", self.flatten_observation)
         keys = self.observation_keys
+        if keys is None:
+            keys = FLAT_OBSERVATION_KEYS if self.flatten_observation else OBSERVATION_KEYS
         if isinstance(keys, str) or not isinstance(keys, (tuple, list)) or not keys:
             raise ValueError(f"observation_keys={keys!r} must be a non-empty sequence of {OBSERVATION_KEYS}")
         for key in keys:
@@ -114,7 +122,6 @@ class EnvConfig:
         if len(set(keys)) != len(keys):
             raise ValueError(f"observation_keys={keys!r} repeats a key")
         object.__setattr__(self, "observation_keys", tuple(keys))
-        check.flag("flatten_observation", self.flatten_observation)
         check.number("reward_exploration", self.reward_exploration)
         check.number("reward_collision", self.reward_collision)
         check.number("reward_map_error", self.reward_map_error)
@@ -185,7 +192,7 @@ def make_configs(**kwargs) -> Configs:
     grouped: dict[str, dict] = {name: {} for name in _COMPONENTS}
     for key, value in kwargs.items():
         component, field_name = _KEYWORDS[key]
-        grouped[component][field_name] = value
+        grouped[component][field_name] = check.plain(value)
     built = {name: cls(**grouped[name]) for name, cls in _COMPONENTS.items()}
     built["slam"] = resolve_slam(built["slam"], built["sensor"], explicit=set(grouped["slam"]))
     return Configs(**built)

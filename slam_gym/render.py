@@ -92,8 +92,7 @@ def show_in_window(window, frame: np.ndarray, fps: int):
 
         raise gym.error.DependencyNotInstalled('render_mode="human" needs pygame: pip install "slam_gym[viz]"') from exc
     if window is None:
-        pygame.init()
-        pygame.display.init()
+        pygame.display.init()  # the display only, as Gymnasium's envs do: pygame.init() also starts audio
         try:
             window = {"screen": pygame.display.set_mode((frame.shape[1], frame.shape[0])), "clock": pygame.time.Clock()}
         except pygame.error as exc:
@@ -111,4 +110,3 @@ def close_window(window) -> None:
     import pygame
 
     pygame.display.quit()
-    pygame.quit()

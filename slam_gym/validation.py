@@ -9,8 +9,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from numbers import Integral, Real
+from numbers import Integral
 from typing import Any, Iterable
+
+import numpy as np
+
+# What a numeric setting may be: Python and numpy ints and floats. Booleans (Python's and numpy's)
+# are refused although Python counts them as integers, and so are Fractions and Decimals, which
+# numpy turns into objects or floats silently.
+_REALS = (int, float, np.integer, np.floating)
+_BOOLS = (bool, np.bool_)
 
 
 def choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
@@ -29,8 +37,9 @@ def number(
     low_open: bool = False,
     high_open: bool = False,
 ) -> float:
-    """A finite real in [low, high] (or open at either end); booleans are rejected."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
+    """A finite real in [low, high] (or open at either end): an int or a float, Python's or numpy's;
+    booleans, Fractions and Decimals are rejected."""
+    if isinstance(value, _BOOLS) or not isinstance(value, _REALS) or not math.isfinite(value):
         raise ValueError(f"{name}={value!r} must be a finite number")
     bad_low = value <= low if low_open else value < low
     bad_high = value >= high if high_open else value > high
@@ -42,7 +51,8 @@ def number(
 
 
 def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, Integral):
+    """An int (Python's or numpy's) in [low, high]; booleans are rejected."""
+    if isinstance(value, _BOOLS) or not isinstance(value, (Integral, np.integer)):
         raise ValueError(f"{name}={value!r} must be an integer")
     if (low is not None and value < low) or (high is not None and value > high):
         raise ValueError(f"{name}={value!r} must lie in [{low}, {high}]")
@@ -54,7 +64,7 @@ def optional_integer(name: str, value: Any, low: int | None = None) -> int | Non
 
 
 def flag(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
+    if not isinstance(value, _BOOLS):
         raise ValueError(f"{name}={value!r} must be True or False")
     return value
 
@@ -83,3 +93,19 @@ def component(name: str, value: Any, cls: type) -> Any:
         unknown_keys(f"{name} setting", value, [f.name for f in dataclasses.fields(cls) if f.init])
         return cls(**value)
     raise ValueError(f"{name}={value!r} must be a {cls.__name__} or a dict of its fields")
+
+
+def plain(value: Any) -> Any:
+    """``value`` with numpy scalars turned into Python ones (ints, floats, bools), inside tuples,
+    lists and dicts too: settings stay JSON-serialisable and hashable whatever the caller passed."""
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, (tuple, list)):
+        return type(value)(plain(v) for v in value)
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    return value

@@ -152,17 +152,27 @@ def test_odometry_mode_drifts_and_oracle_mode_is_exact(make_env):
 
 
 def test_flat_observation_matches_dict_values():
-    dict_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"))
-    flat_env = ScoutSLAMEnv(slam="odometry", observation_keys=("odometry", "features_mask"), flatten_observation=True)
+    """The flat observation is Gymnasium's flattening of the Dict one (sorted key order), with the
+    uint8 image scaled to [0, 1]; the Dict comes in its space's key order."""
+    keys = ("odometry", "image", "features_mask")
+    dict_env = ScoutSLAMEnv(slam="odometry", observation_keys=keys, camera_shape=(36, 64))
+    flat_env = ScoutSLAMEnv(slam="odometry", observation_keys=keys, camera_shape=(36, 64), flatten_observation=True)
     dict_env.reset(seed=4)
     flat_env.reset(seed=4)
     for _ in range(5):  # after reset both keys are all zeros; compare real values
         d, *_ = dict_env.step(np.array([0.9, 0.5]))
         f, *_ = flat_env.step(np.array([0.9, 0.5]))
     assert np.any(d["odometry"] != 0) and d["features_mask"].sum() > 0
-    assert set(d) == {"odometry", "features_mask"}
-    np.testing.assert_array_equal(f, np.concatenate([d["odometry"], d["features_mask"].astype(np.float32)]))
-    assert flat_env.observation_space.contains(f)
+    assert list(d) == list(dict_env.observation_space.spaces) == sorted(keys)
+    reference = gym.spaces.flatten(dict_env.observation_space, d).astype(np.float32)  # FlattenObservation's
+    start = list(d).index("image")
+    image = slice(sum(d[k].size for k in list(d)[:start]), sum(d[k].size for k in list(d)[:start + 1]))
+    reference[image] /= 255.0
+    np.testing.assert_allclose(f, reference, rtol=1e-6)
+    assert flat_env.observation_space.contains(f) and f.dtype == np.float32
+    default_flat = ScoutSLAMEnv(slam="odometry", flatten_observation=True)
+    assert "image" not in default_flat.configs.env.observation_keys  # the flat default leaves the image out
+    assert default_flat.observation_space.shape[0] < 1000
 
 
 def test_exploration_reward_and_coverage_grow_when_driving(make_env):

@@ -116,7 +116,8 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
             "--eval-every", "512", "--checkpoint-every", "512", "--out", str(out)]
     assert main(["train", "--timesteps", "512"] + fast) == 0
     assert not [p for p in os.listdir(out) if p.startswith(".")]  # no half-written temp file
-    for name in ("ppo_model.pt", "ppo_model.json", "checkpoint.pt", "eval.csv", "progress.csv", "learning_curve.png"):
+    for name in ("ppo_model.pt", "ppo_model.json", "best_model.pt", "checkpoint.pt", "eval.csv", "progress.csv",
+                 "learning_curve.png"):
         assert (out / name).is_file(), name
     evaluated = (out / "eval.csv").read_text().splitlines()
     assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + 4

@@ -4,8 +4,10 @@ Keys (``EnvConfig.observation_keys``): ``image`` (ring camera), ``odometry`` (th
 increment), ``pose_estimate`` and ``pose_uncertainty`` (the SLAM's pose and the square roots of its
 covariance diagonal), ``features`` / ``features_mask`` (the padded scan), and the opt-in ``ranges`` (ring-camera depth
 every ``RANGES_STRIDE``-th column) and ``local_map`` (``slam_gym.envs.local_map``). Every value is
-clipped into its space, so an observation is always inside ``observation_space``. The flat form concatenates the keys in their
-configured order as float32, with the image and the local map scaled to [0, 1].
+clipped into its space, so an observation is always inside ``observation_space``. A Dict observation holds its keys in the
+space's order (``spaces.Dict`` sorts them). The flat form concatenates the values in that order as
+float32, as Gymnasium's ``FlattenObservation`` does, except that the uint8 image and local map are
+scaled to [0, 1].
 """
 
 from __future__ import annotations
@@ -26,7 +28,6 @@ class ObservationBuilder:
     """Spaces and observations for one environment configuration."""
 
     def __init__(self, configs: Configs):
-        self.keys = configs.env.observation_keys
         self.flatten = configs.env.flatten_observation
         k = configs.sensor.max_detections
         h, w = configs.camera.shape
@@ -41,11 +42,13 @@ class ObservationBuilder:
             "pose_estimate": spaces.Box(-POSE_BOUND, POSE_BOUND, (3,), np.float32),
             "pose_uncertainty": spaces.Box(0.0, POSE_BOUND, (3,), np.float32),
             "features": spaces.Box(self.feature_low, self.feature_high, dtype=np.float32),
-            "features_mask": spaces.MultiBinary(k),
+            # A 0/1 Box rather than MultiBinary: SB3's VecNormalize and VecFrameStack take Boxes only.
+            "features_mask": spaces.Box(0, 1, (k,), np.int8),
             "ranges": spaces.Box(0.0, configs.camera.max_range, (w // RANGES_STRIDE,), np.float32),
             "local_map": spaces.Box(0, 255, (m, m, len(LOCAL_MAP_CHANNELS)), np.uint8),
         }
-        self.dict_space = spaces.Dict({key: every[key] for key in self.keys})
+        self.dict_space = spaces.Dict({key: every[key] for key in configs.env.observation_keys})
+        self.keys = tuple(self.dict_space.spaces)  # the space's (sorted) order
         if self.flatten:
             low, high = self._flat_bounds()
             self.space = spaces.Box(low, high, dtype=np.float32)
@@ -59,9 +62,6 @@ class ObservationBuilder:
             if key in _PIXEL_KEYS:
                 lows.append(np.zeros(space.shape).ravel())
                 highs.append(np.ones(space.shape).ravel())
-            elif isinstance(space, spaces.MultiBinary):
-                lows.append(np.zeros(space.n))
-                highs.append(np.ones(space.n))
             else:
                 lows.append(space.low.ravel())
                 highs.append(space.high.ravel())

@@ -23,6 +23,16 @@ from slam_gym.slam_trace import SLAMInput
 from slam_gym.world import WALL_CATEGORY, World
 
 
+class _RenderModes(list):
+    """The render modes, for ``metadata``: ``gym.make`` asks whether a ``render_mode`` is in them
+    before the environment exists and, for a value that is not a string (``[1]``, ``True``),
+    fails with an AttributeError of its own; a non-string is let through here, so that the
+    environment's configuration refuses it with a ``ValueError`` naming ``render_mode``."""
+
+    def __contains__(self, mode) -> bool:
+        return not isinstance(mode, str) or list.__contains__(self, mode)
+
+
 class ScoutSLAMEnv(gym.Env):
     """
     ## Description
@@ -59,7 +69,7 @@ class ScoutSLAMEnv(gym.Env):
     | pose_estimate | Box(-1e4, 1e4, (3,), float32) | the SLAM's [x, y, theta] |
     | pose_uncertainty | Box(0, 1e4, (3,), float32) | square roots of the pose covariance diagonal |
     | features | Box((4 K,), float32) | K padded scan rows [range, bearing, bar angle, bar length] |
-    | features_mask | MultiBinary(K) | which rows are real detections |
+    | features_mask | Box(0, 1, (K,), int8) | which rows are real detections |
     | ranges (opt-in) | Box(0, 40, (W / 4,), float32) | ring-camera depth every 4th column, from column 0 |
     | local_map (opt-in) | Box(0, 255, (M, M, 4), uint8) | egocentric heading-up map: free, obstacle, track, features |
 
@@ -68,8 +78,10 @@ class ScoutSLAMEnv(gym.Env):
     the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
     the estimate and is exact with ``slam=None``.
 
-    ``flatten_observation=True`` gives one float32 ``Box`` of the same keys in the same order
-    instead (the image and the local map scaled to [0, 1]), for MLP policies.
+    The Dict holds its keys in the space's (sorted) order. ``flatten_observation=True`` gives one
+    float32 ``Box`` of the same values in the same order instead, for MLP policies: what
+    Gymnasium's ``FlattenObservation`` gives, except that the image and the local map are scaled
+    to [0, 1]; its default keys leave the image out (``FLAT_OBSERVATION_KEYS``).
 
     ## Rewards
 
@@ -165,6 +177,11 @@ class ScoutSLAMEnv(gym.Env):
       ``slam_input``, ``slam_seed``, ``slam_start``. The opt-in ``local_map`` observation, the
       ``local_map_size`` and ``local_map_resolution`` keywords and ``info["coverage_m2"]`` and
       ``info["path_length"]`` were added; the default observation and every estimate are unchanged.
+      For Gymnasium's and Stable-Baselines3's conventions: ``features_mask`` is a 0/1 ``Box``
+      (int8) instead of ``MultiBinary`` (same values), a Dict observation comes in its space's
+      sorted key order and the flat one in that order too, the flat default leaves the image out,
+      ``metadata["render_fps"]`` is ``1 / dt``, and ``reset`` options other than ``pose`` are a
+      ``ValueError``.
 
     ## References
 
@@ -176,10 +193,12 @@ class ScoutSLAMEnv(gym.Env):
       compatibility test", IEEE Trans. Robotics and Automation 17(6), 2001.
     """
 
-    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    metadata = {"render_modes": _RenderModes(["rgb_array", "human"]), "render_fps": 10}
 
     def __init__(self, **kwargs: Any):
         self.configs: Configs = make_configs(**kwargs)
+        # One rendered frame per step: the window and recorded videos run at simulated speed.
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / self.configs.robot.dt}
         self.render_mode = self.configs.env.render_mode
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._observations = ObservationBuilder(self.configs)
@@ -205,8 +224,9 @@ class ScoutSLAMEnv(gym.Env):
         if self._world is None or not cfg.world.fixed:
             self._build_world(int(streams[3] % (2**31)))
         start = self._world.layout.start
-        if options and "pose" in options:
-            start = self._checked_pose(*options["pose"])
+        pose_option = _checked_options(options)
+        if pose_option is not None:
+            start = self._checked_pose(*pose_option)
         self._robot.set_pose(*start)
         self._steps = 0
         self._kidnap_pending = False
@@ -231,6 +251,8 @@ class ScoutSLAMEnv(gym.Env):
         self._path_length = 0.0
         self._last_xy = (pose[0], pose[1])  # path_length counts travel, not teleports
         info = self._info(out, collided=False, kidnapped=False)
+        if self.render_mode == "human":
+            self.render()
         if "local_map" in cfg.env.observation_keys:
             self.local_map = LocalMap(cfg.env.local_map_size, cfg.env.local_map_resolution, cfg.sensor.max_range,
                                       self._camera.ray_angles(0.0)[::RAY_STRIDE])
@@ -285,6 +307,7 @@ class ScoutSLAMEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
             return None
+        self._require_reset("render()")
         from slam_gym.render import render_frame
 
         ring = self._image if self._image is not None else self._camera.render(self.true_pose)
@@ -317,6 +340,7 @@ class ScoutSLAMEnv(gym.Env):
 
     def sample_free_pose(self, rng: np.random.Generator) -> tuple[float, float, float]:
         """A random pose where the robot fits (reachable floor, uniform heading), drawn from ``rng``."""
+        self._require_reset("sample_free_pose()")
         while True:
             pose = self._world.sample_free_pose(rng)
             if self._pose_is_free(*pose):
@@ -355,8 +379,30 @@ class ScoutSLAMEnv(gym.Env):
         self._require_reset("slam")
         return self._adapter.slam
 
+    @property
+    def spec(self):
+        """The ``EnvSpec`` ``gym.make`` made this environment from (None for a direct construction).
+        Tuple keyword values are kept as lists, so that ``EnvSpec.to_json()`` / ``from_json()``
+        round-trip to an equal spec."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value) -> None:
+        if value is not None and value.kwargs:
+            import dataclasses
+
+            value = dataclasses.replace(value, kwargs=_json_native(value.kwargs))
+        self._spec = value
+
+    _spec = None
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_window"] = None  # a pygame window does not pickle; the copy opens its own
+        return state
+
     def _require_reset(self, what: str) -> None:
-        if self._world is None:
+        if getattr(self, "_world", None) is None:
             raise gym.error.ResetNeeded(f"call reset() before {what}")
 
     # ------------------------------------------------------------------ internals
@@ -437,3 +483,33 @@ class ScoutSLAMEnv(gym.Env):
         local = None if self.local_map is None else self.local_map.observation(out.pose, self._view.positions)
         return self._observations.build(self._image, self._odometry, out.pose, out.covariance, rows, self._ranges,
                                         local)
+
+
+RESET_OPTIONS = ("pose",)
+
+
+def _checked_options(options):
+    """The ``pose`` of ``reset(options=...)``, or None; anything else is a ``ValueError``."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict with the keys {RESET_OPTIONS} or None, got {options!r}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; accepted: {RESET_OPTIONS} "
+                         "(pose: (x, y, theta))")
+    if "pose" not in options:
+        return None
+    pose = options["pose"]
+    if isinstance(pose, (str, bytes)) or not hasattr(pose, "__len__") or len(pose) != 3:
+        raise ValueError(f"reset option pose must be three numbers (x, y, theta), got {pose!r}")
+    return tuple(pose)
+
+
+def _json_native(value):
+    """``value`` with tuples as lists (recursively), as JSON gives it back."""
+    if isinstance(value, (tuple, list)):
+        return [_json_native(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _json_native(v) for k, v in value.items()}
+    return value

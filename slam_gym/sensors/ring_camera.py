@@ -62,7 +62,7 @@ class RingCameraConfig:
         if (
             not isinstance(shape, (tuple, list))
             or len(shape) != 2
-            or not all(isinstance(v, int) and not isinstance(v, bool) for v in shape)
+            or not all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in shape)
         ):
             raise ValueError(f"camera_shape={shape!r} must be a pair of integers (H, W)")
         check.integer("camera_shape[0] (H)", shape[0], 36, 512)
@@ -71,7 +71,10 @@ class RingCameraConfig:
             raise ValueError(f"camera_shape={tuple(shape)!r}: W must be a multiple of 4 (quarter turns shift whole columns)")
         object.__setattr__(self, "shape", (int(shape[0]), int(shape[1])))
         check.number("camera_height", self.camera_height, 0.0, 10.0, low_open=True)
-        check.number("wall_height", self.wall_height, self.camera_height, 100.0, low_open=True)
+        check.number("wall_height", self.wall_height, 0.0, 100.0, low_open=True)
+        if self.camera_height >= self.wall_height:
+            raise ValueError(f"camera_height={self.camera_height!r} must be below wall_height={self.wall_height!r} "
+                             "(the camera looks at the walls from inside the building)")
         check.number("elevation_min_deg", self.elevation_min_deg, -89.0, 0.0)
         check.number("elevation_max_deg", self.elevation_max_deg, 1.0, 89.0)
         check.number("max_range", self.max_range, 0.1, 1000.0)
