@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from agents.results_io import Progress, write_json, write_png
+from agents.results_io import Progress, ResultsError, write_json, write_png
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -108,22 +108,33 @@ def evaluate(args: argparse.Namespace) -> int:
     from slam_gym.config import make_configs
 
     try:
-        policies = [p.strip() for p in args.policy.split(",") if p.strip()]
+        # Each policy, layout, seed and configuration once: a repeat would run an episode twice.
+        policies = list(dict.fromkeys(p.strip() for p in args.policy.split(",") if p.strip()))
+        layouts = list(dict.fromkeys(evaluation.check_layout(v.strip()) for v in args.layout.split(",") if v.strip()))
+        seeds = list(dict.fromkeys(evaluation.parse_seeds(args.seeds)))
+        configs = []
+        for text in args.config or [""]:
+            config = evaluation.parse_config(text)
+            evaluation.check_config(config)
+            make_configs(**config)
+            if config not in configs:
+                configs.append(config)
         for name in policies:
             if name not in evaluation.SCRIPTED and not name.startswith("ppo:"):
                 raise ValueError(f"unknown policy {name!r}; choose from {', '.join(evaluation.SCRIPTED)} or ppo:PATH")
-            if name.startswith("ppo:"):
-                evaluation.make_policy(name, 0, args.trust_pickle)  # fails now, not in a worker
-        layouts = [evaluation.check_layout(v.strip()) for v in args.layout.split(",") if v.strip()]
-        seeds = evaluation.parse_seeds(args.seeds)
-        configs = [evaluation.parse_config(c) for c in args.config] or [{}]
-        for config in configs:
-            make_configs(**config)
+            if name.startswith("ppo:"):  # fails now, not in a worker
+                agent = evaluation.make_policy(name, 0, args.trust_pickle)
+                for config in configs:
+                    evaluation.check_policy_config(name, agent.env_kwargs, config)
     except ValueError as exc:
         raise SystemExit(f"slam-gym eval: {exc}") from None
     tasks = list(evaluation.episode_tasks(policies, layouts, seeds, configs, args.max_steps, args.trust_pickle))
-    rows = run_tasks(tasks, os.path.join(args.out, "episodes.jsonl"), ("policy", "layout", "seed", "config", "max_steps"),
-                     args.workers, "episodes", backend=args.backend, address=args.address)
+    try:
+        rows = run_tasks(tasks, os.path.join(args.out, "episodes.jsonl"),
+                         ("policy", "layout", "seed", "config", "max_steps"), args.workers, "episodes",
+                         backend=args.backend, address=args.address, required=evaluation.ROW_FIELDS, rows_per_task=1)
+    except ResultsError as exc:
+        raise SystemExit(f"slam-gym eval: {exc}") from None
     summary = evaluation.summarize(rows)
     write_csv(os.path.join(args.out, "summary.csv"), summary)
     table = evaluation.markdown_table(summary)
@@ -194,8 +205,17 @@ def memory(args: argparse.Namespace) -> int:
     from agents import relocation_trials
     from agents.runner import run_tasks
 
-    limits = [int(v) for v in args.limits.split(",")] if args.limits else list(trials.MEMORY_LIMITS)
-    configs = limits + [None]
+    try:
+        limits = [int(v) for v in args.limits.split(",")] if args.limits else list(trials.MEMORY_LIMITS)
+    except ValueError:
+        raise SystemExit(f"slam-gym memory: --limits {args.limits!r}: a comma list of positive integers") from None
+    if any(k < 1 for k in limits):
+        raise SystemExit(f"slam-gym memory: --limits {args.limits!r}: every limit must be at least 1 feature")
+    if not 0.0 <= args.freshness_probability <= 1.0:
+        raise SystemExit(f"slam-gym memory: --freshness-probability {args.freshness_probability}: must lie in [0, 1]")
+    if not (0.0 < args.laps <= 100.0):
+        raise SystemExit(f"slam-gym memory: --laps {args.laps}: must lie in (0, 100]")
+    configs = list(dict.fromkeys(limits)) + [None]
     tasks = [({"seed": s, "memory_limit": k, "freshness_probability": args.freshness_probability, "laps": args.laps},
               trials.run_tour,
               {"seed": s, "memory_limit": k, "freshness_probability": args.freshness_probability, "laps": args.laps})
@@ -397,7 +417,10 @@ def _non_negative_int(text: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except ResultsError as exc:  # a results file that cannot be read or written: one line, no traceback
+        raise SystemExit(f"slam-gym {args.command}: {exc}") from None
 
 
 if __name__ == "__main__":

@@ -51,11 +51,37 @@ def make_policy(name: str, seed: int, trust_pickle: bool = False):
     raise ValueError(f"unknown policy {name!r}; choose from {', '.join(SCRIPTED)} or ppo:PATH")
 
 
+# Settings a task sets itself: given in a configuration they would be overridden, and the row
+# would describe an environment that did not run.
+TASK_SETTINGS = {"layout": "--layout", "max_episode_steps": "--max-steps"}
+MAX_SEEDS = 100_000
+
+
+def check_config(config: dict) -> None:
+    """Refuse configuration keys that the task's own arguments set."""
+    for key, flag in TASK_SETTINGS.items():
+        if key in config:
+            raise ValueError(f"--config {key}=...: give it as {flag}, which sets it for every episode")
+
+
+def check_policy_config(policy: str, model_kwargs: dict, config: dict) -> None:
+    """A PPO model's saved environment settings must not conflict with the run's configuration:
+    the model's would win, and the row would record a configuration that did not run."""
+    for key, value in config.items():
+        if key in model_kwargs and key not in TASK_SETTINGS and _same(model_kwargs[key]) != _same(value):
+            raise ValueError(f"{policy} was trained with {key}={model_kwargs[key]!r}; --config {key}={value!r} "
+                             "conflicts with it (drop it, or evaluate that model in its own configuration)")
+
+
+def _same(value):
+    return [_same(v) for v in value] if isinstance(value, (list, tuple)) else value
+
+
 def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int,
                 trust_pickle: bool = False) -> list[dict]:
     agent = make_policy(policy, seed, trust_pickle)
-    # The policy's own spaces (a PPO model's saved settings) override the run's config; the
-    # layout and episode length of this task override both.
+    # The policy's own spaces (a PPO model's saved settings, which ``check_policy_config`` keeps
+    # from conflicting with the run's config) join the config; the task sets layout and length.
     env_kwargs = {"observation_keys": POLICY_KEYS, **config, **getattr(agent, "env_kwargs", {})}
     env_kwargs.update(layout=layout, max_episode_steps=max_steps)
     env = gym.make("ScoutSLAM-v0", **env_kwargs)
@@ -101,6 +127,8 @@ def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: in
     }]
 
 
+ROW_FIELDS = ("policy", "layout", "seed", "config", "max_steps", "coverage", "final_map_error", "final_pose_error",
+              "collisions")  # what a stored row must hold for the summary
 METRICS = ("coverage", "area_seen_m2", "path_length_m", "final_map_error", "mean_map_error", "final_pose_error",
            "collisions", "relocations", "false_associations", "steps_per_second")
 SPEED_LEVELS = (50, 90)  # steps to this % of the reference coverage
@@ -173,11 +201,15 @@ def parse_seeds(text: str) -> list[int]:
                 lo, hi = (int(v) for v in part.split("-", 1))
                 if hi < lo:
                     raise ValueError
+                if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+                    raise OverflowError
                 seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
     except ValueError:
         raise ValueError(f"--seeds {text!r}: use a range like 0-9, a number, or a comma list") from None
+    except OverflowError:
+        raise ValueError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds in one run") from None
     if any(s < 0 for s in seeds):
         raise ValueError(f"--seeds {text!r}: seeds must be non-negative")
     return seeds

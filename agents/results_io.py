@@ -68,37 +68,68 @@ def save_figure(path: str, draw, figsize=(6.4, 4.2), ncols: int = 1) -> None:
 
 
 def append_jsonl(path: str, row: dict) -> None:
+    """Append one row as one whole JSON line, synced to disk. A full or read-only disk raises
+    ``ResultsError`` with one line naming the file; the rows already written stay intact (a torn
+    last line is dropped by the next ``read_jsonl``)."""
     line = json.dumps(row, default=_plain) + "\n"
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "a+b") as fh:
-        # A write interrupted just before its newline leaves a complete last row: end it first,
-        # so the new row does not glue onto it.
-        if fh.tell() > 0:
-            fh.seek(-1, os.SEEK_END)
-            if fh.read(1) != b"\n":
-                fh.write(b"\n")
-        fh.write(line.encode("utf-8"))
-        fh.flush()
-        os.fsync(fh.fileno())
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, "a+b") as fh:
+            # A write interrupted just before its newline leaves a complete last row: end it
+            # first, so the new row does not glue onto it.
+            if fh.tell() > 0:
+                fh.seek(-1, os.SEEK_END)
+                if fh.read(1) != b"\n":
+                    fh.write(b"\n")
+            fh.write(line.encode("utf-8"))
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        raise ResultsError(f"{path}: cannot append a result ({exc.strerror or exc}); the rows written so far are kept") from None
 
 
-def read_jsonl(path: str) -> list[dict]:
-    """Rows of a JSON-lines file; a torn final line (an interrupted write) is dropped."""
+class ResultsError(RuntimeError):
+    """A results file that cannot be read or written; the message names the file (and line)."""
+
+
+def read_jsonl(path: str, required: tuple[str, ...] = ()) -> list[dict]:
+    """Rows of a JSON-lines file (LF or CRLF line ends). A torn final line (an interrupted write)
+    is dropped and cut off the file at its exact byte offset; any other bad line (not JSON, not
+    UTF-8, not an object, or lacking a ``required`` field) raises ``ResultsError`` naming the file
+    and line, quoting at most a short escaped excerpt."""
     if not os.path.exists(path):
         return []
-    rows = []
-    with open(path, encoding="utf-8") as fh:
-        lines = fh.readlines()
-    for k, line in enumerate(lines):
+    with open(path, "rb") as fh:
+        data = fh.read()
+    lines = data.split(b"\n")
+    if lines and lines[-1] == b"":
+        lines.pop()  # the newline that ends the last row
+    rows, offset = [], 0
+    for k, raw in enumerate(lines):
+        last = k == len(lines) - 1
         try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            if k == len(lines) - 1:
+            row = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            if last and not data.endswith(b"\n"):
                 print(f"{path}: dropping a torn last line (interrupted write)", file=sys.stderr)
-                _truncate_last_line(path, sum(len(x.encode()) for x in lines[:-1]))
-            else:
-                raise ValueError(f"{path}:{k + 1}: corrupt results line") from None
+                _truncate_last_line(path, offset)
+                break
+            why = "not UTF-8" if isinstance(exc, UnicodeDecodeError) else "not JSON"
+            raise ResultsError(f"{path}:{k + 1}: corrupt results line ({why}): {_excerpt(raw)}") from None
+        if not isinstance(row, dict):
+            raise ResultsError(f"{path}:{k + 1}: a results line must be a JSON object, got {_excerpt(raw)}")
+        missing = [f for f in required if f not in row]
+        if missing:
+            raise ResultsError(f"{path}:{k + 1}: results line lacks {', '.join(missing)}")
+        rows.append(row)
+        offset += len(raw) + 1
     return rows
+
+
+def _excerpt(raw: bytes, limit: int = 40) -> str:
+    """At most ``limit`` bytes of a line, escaped: error messages never echo a whole file."""
+    text = repr(raw[:limit])[2:-1]
+    return text + ("..." if len(raw) > limit else "")
 
 
 def _truncate_last_line(path: str, size: int) -> None:

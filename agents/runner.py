@@ -5,14 +5,26 @@ A task is ``(key, function, kwargs)``: ``function(**kwargs)`` returns a list of 
 stamped with the task's ``key`` fields. Rows go to a JSON-lines stream one whole line at a time
 (``agents.results_io.append_jsonl``), so an interrupted run loses nothing finished, and a rerun
 skips the tasks whose key is already there: it resumes instead of repeating.
+
+One row set per task key, always: repeated tasks are run once, a lock file beside the stream
+(``STREAM.lock``) stops a second run on the same stream at once, and the stream's directory is
+checked for writing before any work starts. Local workers are capped at the number of tasks and
+of CPUs, and die with the process that started them (Linux: ``PR_SET_PDEATHSIG``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
+import shutil
+import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from agents.results_io import Progress, append_jsonl, read_jsonl
+from agents.results_io import Progress, ResultsError, append_jsonl, read_jsonl
+
+MIN_FREE_BYTES = 1 << 20  # refuse to start on a disk with less than this free
 
 
 def task_key(row: dict, fields: tuple[str, ...]) -> tuple:
@@ -33,16 +45,73 @@ def run_tasks(
     label: str = "tasks",
     backend: str = "local",
     address: str | None = None,
+    required: tuple[str, ...] = (),
+    rows_per_task: int | None = None,
 ) -> list[dict]:
     """Run the tasks not yet in ``stream``; return every row (old and new) of the given tasks.
 
     ``backend="local"``: ``workers`` processes (1: in this process). ``backend="ray"``: Ray tasks
     on the cluster at ``address`` (None starts a local Ray instance); the same seeds give the same
-    rows, since every task seeds itself from its arguments.
+    rows, since every task seeds itself from its arguments. ``required``: fields every stored row
+    must have (else ``ResultsError`` naming file and line); ``rows_per_task``: keep at most that
+    many rows per key (the first), for streams another program may have appended to twice.
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend={backend!r}; choose 'local' or 'ray'")
-    rows = read_jsonl(stream)
+    with _exclusive(stream):
+        return _run_locked(_unique(tasks, key_fields), stream, key_fields, workers, label, backend, address,
+                           required, rows_per_task)
+
+
+def _unique(tasks, key_fields):
+    """The tasks, each key once (the first)."""
+    seen, out = set(), []
+    for task in tasks:
+        k = task_key(task[0], key_fields)
+        if k not in seen:
+            seen.add(k)
+            out.append(task)
+    return out
+
+
+@contextlib.contextmanager
+def _exclusive(stream: str):
+    """Hold ``stream.lock`` for the run; fail at once, with one line, if another run holds it or
+    the directory cannot take results."""
+    import fcntl
+
+    directory = os.path.dirname(os.path.abspath(stream))
+    try:
+        os.makedirs(directory, exist_ok=True)
+        fh = open(stream + ".lock", "a")
+    except OSError as exc:
+        raise ResultsError(f"{directory}: cannot write results there ({exc.strerror or exc})") from None
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ResultsError(f"{stream} is being written by another run (it holds {stream}.lock); "
+                               "wait for it or choose another --out") from None
+        if not os.access(directory, os.W_OK) or (os.path.exists(stream) and not os.access(stream, os.W_OK)):
+            raise ResultsError(f"{stream}: not writable")
+        if shutil.disk_usage(directory).free < MIN_FREE_BYTES:
+            raise ResultsError(f"{directory}: the disk is full (less than {MIN_FREE_BYTES >> 20} MiB free)")
+        yield
+    finally:
+        fh.close()  # releases the lock
+
+
+def _run_locked(tasks, stream, key_fields, workers, label, backend, address, required, rows_per_task):
+    rows = read_jsonl(stream, required)
+    if rows_per_task is not None:
+        counts: dict = {}
+        kept = []
+        for r in rows:
+            k = task_key(r, key_fields)
+            counts[k] = counts.get(k, 0) + 1
+            if counts[k] <= rows_per_task:
+                kept.append(r)
+        rows = kept
     done = {task_key(r, key_fields) for r in rows}
     wanted = {task_key(key, key_fields) for key, _, _ in tasks}
     todo = [(key, fn, kw) for key, fn, kw in tasks if task_key(key, key_fields) not in done]
@@ -58,6 +127,11 @@ def run_tasks(
         progress.update()
 
     errors: list[tuple[dict, BaseException]] = []
+    if backend == "local":
+        cpus = os.cpu_count() or 1
+        if workers > cpus:
+            print(f"{label}: {workers} workers asked, {cpus} CPUs: running {cpus}", file=sys.stderr)
+        workers = min(workers, cpus, max(len(todo), 1))
     if backend == "ray" and todo:
         _run_on_ray(todo, record, address, workers, errors)
     elif workers <= 1:
@@ -68,10 +142,12 @@ def run_tasks(
                 errors.append((key, exc))
                 continue
             record(key, result)
-    else:
+    elif todo:
         # Spawned, not forked: a parent that has loaded torch (a PPO policy) or OpenCV threads
         # deadlocks forked workers.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_die_with_parent)
+        try:
             futures = {pool.submit(fn, **kw): key for key, fn, kw in todo}
             for future in as_completed(futures):
                 try:
@@ -80,6 +156,8 @@ def run_tasks(
                     errors.append((futures[future], exc))
                     continue
                 record(futures[future], result)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)  # on a failed write, nothing more starts
     if errors:
         key, exc = errors[0]
         raise RuntimeError(
@@ -87,6 +165,22 @@ def run_tasks(
             f"first: {key}: {exc!r}"
         ) from exc
     return [r for r in rows if task_key(r, key_fields) in wanted]
+
+
+def _die_with_parent() -> None:
+    """In a pool worker: get SIGTERM when the parent dies (Linux), rather than living on blocked
+    on the task queue."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before the call
+        os._exit(1)
 
 
 def _run_on_ray(todo, record, address: str | None, workers: int, errors: list) -> None:
