@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from slam_gym.atomic_file import write_atomically
+from slam_gym.validation import excerpt
 
 
 def write_atomic(path: str, data: bytes | str) -> None:
@@ -115,21 +116,15 @@ def read_jsonl(path: str, required: tuple[str, ...] = ()) -> list[dict]:
                 _truncate_last_line(path, offset)
                 break
             why = "not UTF-8" if isinstance(exc, UnicodeDecodeError) else "not JSON"
-            raise ResultsError(f"{path}:{k + 1}: corrupt results line ({why}): {_excerpt(raw)}") from None
+            raise ResultsError(f"{path}:{k + 1}: corrupt results line ({why}): {excerpt(raw)}") from None
         if not isinstance(row, dict):
-            raise ResultsError(f"{path}:{k + 1}: a results line must be a JSON object, got {_excerpt(raw)}")
+            raise ResultsError(f"{path}:{k + 1}: a results line must be a JSON object, got {excerpt(raw)}")
         missing = [f for f in required if f not in row]
         if missing:
             raise ResultsError(f"{path}:{k + 1}: results line lacks {', '.join(missing)}")
         rows.append(row)
         offset += len(raw) + 1
     return rows
-
-
-def _excerpt(raw: bytes, limit: int = 40) -> str:
-    """At most ``limit`` bytes of a line, escaped: error messages never echo a whole file."""
-    text = repr(raw[:limit])[2:-1]
-    return text + ("..." if len(raw) > limit else "")
 
 
 def _truncate_last_line(path: str, size: int) -> None:

@@ -109,3 +109,11 @@ def plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: plain(v) for k, v in value.items()}
     return value
+
+
+def excerpt(raw: bytes | str, limit: int = 40) -> str:
+    """At most ``limit`` characters (or bytes) of ``raw``, escaped, for an error message: a message
+    about a bad file never echoes the file (``layout=/etc/passwd``)."""
+    text = repr(raw[:limit])
+    text = text[2:-1] if isinstance(raw, bytes) else text[1:-1]
+    return text + ("..." if len(raw) > limit else "")

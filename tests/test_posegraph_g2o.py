@@ -103,6 +103,7 @@ CORRUPT = [
     ("VERTEX_SE2 0 0 0 0\nVERTEX_XY 1 1 0\n", 2, "unsupported tag 'VERTEX_XY'"),
     ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nFIX 1\n", 3, "FIX 1 is not supported"),
     ("EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 2 3 1 0 0 1 0 0 1 0 1\n", None, "not connected"),
+    ("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 9223372036854775808 1 0 0\n", 2, "outside the 64-bit range"),
 ]
 
 
@@ -117,6 +118,20 @@ def test_corrupt_files_name_file_and_line(tmp_path, text, line, message):
     assert str(path) in msg
     if line is not None:
         assert f"{path}:{line}:" in msg
+
+
+def test_non_utf8_bytes_name_file_and_line(tmp_path):
+    path = tmp_path / "bad.g2o"
+    path.write_bytes(b"VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 \xff 0 0\n")
+    with pytest.raises(ValueError, match=f"{path}:2: not UTF-8"):
+        read_g2o(path)
+
+
+def test_a_byte_order_mark_and_a_badly_conditioned_positive_definite_information_are_accepted(tmp_path):
+    path = tmp_path / "bom.g2o"
+    path.write_bytes("\ufeffVERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1e13 0 0 1 0 1\n".encode())
+    g = read_g2o(path)
+    assert g.n_poses == 2 and g.information[0, 0, 0] == 1e13
 
 
 def test_fix_on_first_vertex_is_accepted(tmp_path):

@@ -121,3 +121,14 @@ def test_walls_are_solid_for_line_queries():
     assert segments_cross(np.array([[6.0, 3.5]]), np.array([[6.0, 4.5]]), walls)[0]
     # Through the door at x = 7.5.
     assert not segments_cross(np.array([[7.5, 3.5]]), np.array([[7.5, 4.5]]), walls)[0]
+
+
+def test_a_foreign_file_given_as_layout_is_not_echoed(tmp_path):
+    from slam_gym.world.layout import load_layout
+
+    path = tmp_path / "passwd"
+    secret = "root:x:0:0:" + "s" * 100 + ":/root:/bin/bash"
+    path.write_text(secret + "\n")
+    with pytest.raises(ValueError, match="unknown statement") as info:
+        load_layout(str(path))
+    assert secret not in str(info.value) and len(str(info.value)) < len(str(path)) + 100

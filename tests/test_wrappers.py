@@ -42,10 +42,28 @@ def test_reset_restarts_the_step_count():
         assert [env.step(np.zeros(2, np.float32))[4]["kidnapped"] for _ in range(3)] == [False, True, False]
 
 
-@pytest.mark.parametrize("kw", [{"at_steps": (-1,)}, {"at_steps": "abc"}, {"rate": 1.5}, {"rate": float("nan")}, {"min_distance": -1}])
-def test_bad_arguments_are_value_errors(kw):
-    with pytest.raises(ValueError):
+def test_a_reset_through_the_unwrapped_env_restarts_the_schedule():
+    env = _env(at_steps=(1,))
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    env.step(np.zeros(2, np.float32))
+    env.unwrapped.reset(seed=1)
+    assert [env.step(np.zeros(2, np.float32))[4]["kidnapped"] for _ in range(3)] == [False, True, False]
+
+
+@pytest.mark.parametrize("kw, name", [({"at_steps": (-1,)}, "at_steps"), ({"at_steps": "abc"}, "at_steps"),
+                                      ({"at_steps": (float("inf"),)}, "at_steps"), ({"at_steps": (1.5,)}, "at_steps"),
+                                      ({"rate": 1.5}, "rate"), ({"rate": float("nan")}, "rate"), ({"rate": "abc"}, "rate"),
+                                      ({"min_distance": -1}, "min_distance"), ({"min_distance": True}, "min_distance")])
+def test_bad_arguments_are_value_errors(kw, name):
+    with pytest.raises(ValueError, match=name):
         _env(**kw)
+
+
+def test_numpy_numbers_are_accepted():
+    env = _env(at_steps=(np.int64(1),), rate=np.float32(0.0), min_distance=np.float32(2))
+    env.reset(seed=0)
+    assert [env.step(np.zeros(2, np.float32))[4]["kidnapped"] for _ in range(2)] == [False, True]
 
 
 def test_records_constructor_args_for_spec_round_trip():

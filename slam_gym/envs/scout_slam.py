@@ -156,10 +156,9 @@ class ScoutSLAMEnv(gym.Env):
 
     ## Public Methods and Attributes
 
-    ``teleport(x, y, theta)``, ``sample_free_pose(rng)``, ``estimated_map()``, ``world``,
-    ``camera``, ``true_pose``, ``slam``, ``trace``, ``coverage``, ``local_map`` (None unless it is an
-    observation key), ``configs``; ``slam_input``
-    (``slam_gym.slam_trace.SLAMInput``: what the SLAM was given this step, with the truth beside
+    ``teleport(x, y, theta)``, ``sample_free_pose(rng)``, ``estimated_map()``, ``episode_steps``,
+    ``world``, ``camera``, ``true_pose``, ``slam``, ``trace``, ``coverage``, ``local_map`` (None
+    unless it is an observation key), ``configs``; ``slam_input`` (``slam_gym.slam_trace.SLAMInput``: what the SLAM was given this step, with the truth beside
     it), ``slam_start`` and ``slam_seed`` (the SLAM's start pose and random seed this episode),
     which ``slam_gym.wrappers.RecordSLAMTrace`` writes to a trace file for ``slam-gym replay``.
 
@@ -364,6 +363,11 @@ class ScoutSLAMEnv(gym.Env):
         """The ring camera of the current building; ``camera.render(pose)`` renders any pose."""
         self._require_reset("camera")
         return self._camera
+
+    @property
+    def episode_steps(self) -> int:
+        """Steps since the last ``reset``."""
+        return self._steps
 
     @property
     def true_pose(self) -> np.ndarray:

@@ -36,11 +36,17 @@ from .graph import PoseGraph, chained_poses, not_positive_definite
 _TOKENS = {"VERTEX_SE2": 5, "EDGE_SE2": 12, "EDGE_PLACE_XY": 8, "FIX": None}
 
 
+_ID_RANGE = (-(2**63), 2**63 - 1)  # ids are stored as int64
+
+
 def _parse_int(token: str, where: str) -> int:
     try:
-        return int(token)
+        value = int(token)
     except ValueError:
-        raise ValueError(f"{where}: vertex id {token!r} is not an integer") from None
+        raise ValueError(f"{where}: vertex id {token[:40]!r} is not an integer") from None
+    if not _ID_RANGE[0] <= value <= _ID_RANGE[1]:
+        raise ValueError(f"{where}: vertex id {token[:40]} is outside the 64-bit range [-2^63, 2^63 - 1]")
+    return value
 
 
 def _parse_floats(tokens: list[str], where: str) -> list[float]:
@@ -66,8 +72,13 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
     edges: list[tuple[int, int, list[float], np.ndarray, int]] = []
     places: list[tuple[int, int, list[float], np.ndarray, int]] = []
     fixed: list[tuple[int, int]] = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, start=1):
+    with open(path, "rb") as f:
+        for lineno, raw in enumerate(f, start=1):
+            try:
+                # utf-8-sig on the first line: a byte-order mark some editors write is not a tag.
+                line = raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
+            except UnicodeDecodeError as err:
+                raise ValueError(f"{path}:{lineno}: not UTF-8 text (byte {err.start + 1} of the line)") from None
             tokens = line.split()
             if not tokens or tokens[0].startswith("#"):
                 continue
@@ -75,7 +86,7 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
             tag = tokens[0]
             if tag not in _TOKENS:
                 raise ValueError(
-                    f"{where}: unsupported tag {tag!r} (supported: {', '.join(_TOKENS)})"
+                    f"{where}: unsupported tag {tag[:40]!r} (supported: {', '.join(_TOKENS)})"
                 )
             expected = _TOKENS[tag]
             if expected is not None and len(tokens) != expected:

@@ -66,7 +66,9 @@ def not_positive_definite(info: np.ndarray) -> np.ndarray:
     # saying which matrix failed, and this runs once per graph.
     lam = np.linalg.eigvalsh(info)
     scale = np.abs(lam).max(axis=1)
-    return np.flatnonzero(~(lam[:, 0] > 1e-12 * np.maximum(scale, 1e-300)))
+    # eigvalsh is accurate to a few ulps of the largest eigenvalue: a smallest one above that is
+    # positive (diag(1e13, 1, 1) is positive definite), one below it cannot be told from zero.
+    return np.flatnonzero(~(lam[:, 0] > 16 * np.finfo(float).eps * np.maximum(scale, 1e-300)))
 
 
 def _check_measurements(values, k: int, width: int, what: str) -> np.ndarray:

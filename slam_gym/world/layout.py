@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from slam_gym import validation as check
 from slam_gym.atomic_file import write_atomically
 
 
@@ -96,7 +97,7 @@ def load_layout(path: str | os.PathLike) -> Layout:
         where = f"{path}:{lineno}"
         keyword, args = tokens[0], tokens[1:]
         if keyword not in arity:
-            raise ValueError(f"{where}: unknown statement {keyword!r}; allowed: {', '.join(arity)}")
+            raise ValueError(f"{where}: unknown statement '{check.excerpt(keyword, 20)}'; allowed: {', '.join(arity)}")
         if len(args) != arity[keyword]:
             raise ValueError(f"{where}: {keyword!r} takes {arity[keyword]} values, got {len(args)}")
         if keyword == "name":
@@ -108,7 +109,7 @@ def load_layout(path: str | os.PathLike) -> Layout:
         try:
             values = [float(a) for a in args]
         except ValueError:
-            raise ValueError(f"{where}: {keyword!r} values must be numbers, got {' '.join(args)!r}") from None
+            raise ValueError(f"{where}: {keyword!r} values must be numbers, got '{check.excerpt(' '.join(args))}'") from None
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f"{where}: {keyword!r} values must be finite")
         if keyword == "wall":

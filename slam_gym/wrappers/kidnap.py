@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 import gymnasium as gym
-import numpy as np
+
+from slam_gym import validation as check
 
 
 class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -24,19 +25,17 @@ class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         min_distance: the new pose is at least this far (m) from the old one.
 
     Poses are drawn from the environment's own ``np_random``, so ``reset(seed=...)`` fixes them.
+    Steps are counted by the environment itself (``episode_steps``), so a reset through
+    ``env.unwrapped`` restarts the schedule too.
     """
 
     def __init__(self, env: gym.Env, at_steps=(), rate: float | None = None, min_distance: float = 1.0):
-        try:
-            steps = tuple(int(s) for s in at_steps)
-        except (TypeError, ValueError):
-            raise ValueError(f"at_steps={at_steps!r} must be a sequence of step numbers") from None
-        if any(s < 0 for s in steps) or any(int(s) != s for s in at_steps):
-            raise ValueError(f"at_steps={at_steps!r} must hold non-negative integers")
-        if rate is not None and (isinstance(rate, bool) or not 0.0 <= float(rate) <= 1.0 or math.isnan(float(rate))):
-            raise ValueError(f"rate={rate!r} must be None or a probability in [0, 1]")
-        if not (isinstance(min_distance, (int, float)) and 0.0 <= min_distance < 1e3):
-            raise ValueError(f"min_distance={min_distance!r} must be a distance in [0, 1000) m")
+        if isinstance(at_steps, (str, bytes)) or not hasattr(at_steps, "__iter__"):
+            raise ValueError(f"at_steps={at_steps!r} must be a sequence of step numbers")
+        steps = tuple(check.integer(f"at_steps[{k}]", s, 0) for k, s in enumerate(at_steps))
+        if rate is not None:
+            rate = check.number("rate", rate, 0.0, 1.0)
+        min_distance = check.number("min_distance", min_distance, 0.0, 1e3, high_open=True)
         gym.utils.RecordConstructorArgs.__init__(self, at_steps=steps, rate=rate, min_distance=min_distance)
         gym.Wrapper.__init__(self, env)
         if not hasattr(env.unwrapped, "teleport"):
@@ -44,16 +43,11 @@ class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.at_steps = frozenset(steps)
         self.rate = None if rate is None else float(rate)
         self.min_distance = float(min_distance)
-        self._step = 0
-
-    def reset(self, **kwargs):
-        self._step = 0
-        return self.env.reset(**kwargs)
 
     def step(self, action):
         base = self.env.unwrapped
         rng = base.np_random
-        due = self._step in self.at_steps or (self.rate is not None and rng.random() < self.rate)
+        due = base.episode_steps in self.at_steps or (self.rate is not None and rng.random() < self.rate)
         if due:
             here = base.true_pose
             for _ in range(1000):
@@ -66,5 +60,4 @@ class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"{tuple(round(v, 2) for v in here[:2])} in 1000 draws; lower min_distance"
                 )
             base.teleport(*pose)
-        self._step += 1
         return self.env.step(action)
