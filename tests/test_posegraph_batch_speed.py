@@ -76,7 +76,11 @@ def test_unknown_linear_solver_rejected():
 
 @pytest.mark.parametrize("solver", ["auto", "superlu", *FAST])
 def test_singular_normal_equations_are_a_value_error_with_every_solver(solver):
+    # optimize() refuses this graph up front (a pose no SE(2) edge orients); the solvers' own
+    # singularity checks are what a graph singular in other ways meets.
     with pytest.raises(ValueError, match="singular|under-constrained"):
+        batch.optimize_batch(_position_only_pose(), linear_solver=solver)
+    with pytest.raises(ValueError, match="no SE\\(2\\) edge"):
         optimize(_position_only_pose(), linear_solver=solver)
 
 

@@ -214,9 +214,42 @@ def test_batch_orderings_agree():
         optimize(graph, ordering="metis")
 
 
-def test_position_only_pose_without_heading_is_a_value_error():
-    graph = PoseGraph(np.zeros((3, 3)), [0], [1], [[1.0, 0, 0]], [np.eye(3)],
+@pytest.mark.parametrize("method", ["batch", "spring", "iekf"])
+@pytest.mark.parametrize("start", [np.zeros((3, 3)), np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])])
+def test_position_only_pose_without_heading_is_a_value_error(method, start):
+    """Every method refuses a pose that only position edges reach, whatever the initial estimate
+    (Levenberg-Marquardt damping would otherwise return its heading unchanged, as if solved)."""
+    graph = PoseGraph(start, [0], [1], [[1.0, 0, 0]], [np.eye(3)],
                       position_i=[1], position_j=[2], position_measurements=[[1.0, 0.0]],
                       position_information=[np.eye(2)])
-    with pytest.raises(ValueError, match="singular|under-constrained"):
-        optimize(graph)
+    with pytest.raises(ValueError, match="pose 2 .*no SE\\(2\\) edge"):
+        optimize(graph, method=method)
+
+
+@pytest.mark.parametrize("method", ["batch", "spring", "iekf"])
+def test_a_graph_of_position_edges_only_is_refused_alike(method):
+    graph = PoseGraph(np.array([[0.0, 0, 0], [1, 0, 0]]), [], [], np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                      position_i=[0], position_j=[1], position_measurements=[[1.0, 0.0]],
+                      position_information=[np.eye(2)])
+    with pytest.raises(ValueError, match="no SE\\(2\\) edge"):
+        optimize(graph, method=method)
+
+
+@pytest.mark.parametrize("method", ["batch", "spring", "iekf"])
+def test_coordinates_beyond_arithmetic_are_refused(method):
+    graph = PoseGraph(np.array([[0.0, 0, 0], [1e308, 0, 0]]), [0], [1], [[1.0, 0, 0]], [np.eye(3)])
+    with pytest.raises(ValueError, match="beyond"):
+        optimize(graph, method=method)
+
+
+@pytest.mark.parametrize("method, options, name", [
+    ("batch", {"max_iterations": -1}, "max_iterations"), ("batch", {"rel_tol": float("nan")}, "rel_tol"),
+    ("batch", {"lambda_init": -1.0}, "lambda_init"), ("batch", {"damping": "no"}, "damping"),
+    ("batch", {"ordering": "best"}, "ordering"), ("spring", {"tol": float("nan")}, "tol"),
+    ("spring", {"tol": 1e-300}, "tol"), ("spring", {"max_iterations": 0}, "max_iterations"),
+    ("iekf", {"tol": float("nan")}, "tol"), ("iekf", {"iterations": 1.5}, "iterations"),
+])
+def test_bad_option_values_are_named(method, options, name):
+    graph = PoseGraph(np.array([[0.0, 0, 0], [1, 0, 0]]), [0], [1], [[1.0, 0, 0]], [np.eye(3)])
+    with pytest.raises(ValueError, match=name):
+        optimize(graph, method=method, **options)

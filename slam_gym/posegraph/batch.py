@@ -28,6 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from slam_gym import se2
+from slam_gym import validation as check
 
 from .graph import PoseGraph
 from .linear_solvers import SuperLUSolver, check_linear_solver, make_solver, resolve_linear_solver
@@ -216,8 +217,14 @@ def optimize_batch(
     ``converged`` is True when the relative or absolute tolerance was met, or when no damped step
     can lower the cost any more (a minimum to working precision).
     """
-    if ordering not in ORDERINGS:
-        raise ValueError(f"ordering must be one of {ORDERINGS}, got {ordering!r}")
+    check.integer("max_iterations", max_iterations, 1)
+    check.number("rel_tol", rel_tol, 0.0)
+    check.number("abs_tol", abs_tol, 0.0)
+    check.choice("ordering", ordering, ORDERINGS)
+    check.flag("damping", damping)
+    check.number("lambda_init", lambda_init, 0.0, low_open=True)
+    check.number("lambda_max", lambda_max, lambda_init)
+    check.integer("line_search", line_search, 0, 64)
     check_linear_solver(linear_solver)
     if graph.n_poses == 1:
         c = graph.cost()

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from slam_gym import se2
+from slam_gym import validation as check
 
 from .graph import PoseGraph
 from .residuals import position_residuals, se2_residuals_and_jacobians
@@ -141,8 +142,9 @@ def optimize_iekf(
     (always True with ``iterations=1``, where there is nothing to iterate). ``history`` holds the
     linearisations each revisit update used. ``covariance`` is the final (3N, 3N) covariance.
     """
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    check.integer("iterations", iterations, 1)
+    check.number("tol", tol, 0.0)
+    check.integer("max_dimension", max_dimension, 3)
     n = graph.n_poses
     dim = 3 * n
     if dim > max_dimension:

@@ -42,6 +42,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from slam_gym import se2
+from slam_gym import validation as check
 from slam_gym.angles import wrap_angle
 
 from .graph import PoseGraph
@@ -208,12 +209,13 @@ def optimize_spring(
     ``history`` is the total energy (potential + kinetic) after each accepted step, starting with
     the initial potential energy; it is non-increasing by construction.
     """
-    if not 0.0 <= momentum < 1.0:
-        raise ValueError(f"momentum must be in [0, 1), got {momentum}")
-    if dt <= 0.0:
-        raise ValueError(f"dt must be positive, got {dt}")
-    if mass not in ("coupled", "jacobi"):
-        raise ValueError(f"mass must be 'coupled' or 'jacobi', got {mass!r}")
+    check.integer("max_iterations", max_iterations, 1)
+    # Below 1e-12 m (or rad) an equilibrium cannot be told from rounding: such a tol only burns
+    # max_iterations.
+    check.number("tol", tol, 1e-12, 1.0)
+    check.number("dt", dt, 0.0, 1e3, low_open=True)
+    check.number("momentum", momentum, 0.0, 1.0, high_open=True)
+    check.choice("mass", mass, ("coupled", "jacobi"))
     graph.check_connected()
     springs = _Springs(graph)
     x = graph.poses.copy()
