@@ -36,7 +36,9 @@ class RobotConfig:
         paper's sweep (10..120 deg/s).
     max_wheel_speed: wheel rate (rad/s) that the action value 1.0 commands (0.02 m wheels:
         12.5 rad/s is 0.25 m/s).
-    dt: seconds of simulated time per environment step; substeps: pymunk steps per env step.
+    dt: seconds of simulated time per environment step; substeps: pymunk steps per env step
+        (at least; ``Robot`` adds more when a substep's travel could carry the body through a
+        wall, so no accepted speed and time step tunnels).
     """
 
     length: float = 0.11
@@ -89,12 +91,23 @@ class StepMotion:
 
 
 class Robot:
-    """The Scout body in a pymunk space, driven by wheel-speed actions."""
+    """The Scout body in a pymunk space, driven by wheel-speed actions.
 
-    def __init__(self, config: RobotConfig, space: pymunk.Space, pose: tuple[float, float, float]):
+    ``wall_radius`` (half the walls' thickness) sets how far one physics substep may carry any
+    point of the body: half of the body's thinner half-width plus the wall radius, the overlap the
+    contact solver still resolves outward. ``substeps`` is ``config.substeps`` or more, to keep
+    the fastest commanded travel (straight, or the footprint's corner in a spin) below that.
+    """
+
+    def __init__(self, config: RobotConfig, space: pymunk.Space, pose: tuple[float, float, float],
+                 wall_radius: float = 0.025):
         self.config = config
         self.space = space
         half_x, half_y = config.diameter / 2, config.length / 2
+        safe = 0.5 * (min(half_x, half_y) + wall_radius)
+        speed = config.max_wheel_speed * config.wheel_radius  # m/s of a wheel at full command
+        spin = 2.0 * speed / config.wheel_base * config.radius  # m/s of the corner turning on the spot
+        self.substeps = max(config.substeps, math.ceil(max(speed, spin) * config.dt / safe))
         moment = pymunk.moment_for_box(config.mass, (config.diameter, config.length))
         self.body = pymunk.Body(config.mass, moment)
         self.shape = pymunk.Poly.create_box(self.body, (2 * half_x, 2 * half_y))
@@ -129,14 +142,14 @@ class Robot:
         rates = np.asarray(action, dtype=float) * cfg.max_wheel_speed  # [left, right] rad/s
         v = cfg.wheel_radius * 0.5 * (rates[0] + rates[1])
         omega = cfg.wheel_radius * (rates[1] - rates[0]) / cfg.wheel_base
-        h = cfg.dt / cfg.substeps
+        h = cfg.dt / self.substeps
         half = 0.5 * omega * h
         chord_speed = v * (math.sin(half) / half if abs(half) > 1e-9 else 1.0)
         collided = False
         # Contacts of the last substep (last env step's), unless the robot was placed since.
         contacts = [] if self._stale_contacts else _contacts(self.body)
         self._stale_contacts = False
-        for _ in range(cfg.substeps):
+        for _ in range(self.substeps):
             heading = self.body.angle + half  # chord direction of this substep's arc
             vx, vy, w = chord_speed * math.cos(heading), chord_speed * math.sin(heading), omega
             if contacts:

@@ -250,3 +250,45 @@ def test_reset_forgets_the_previous_episode_contacts(make_env):
     b = drive(used, 40, seed=3)
     for (o1, r1, i1), (o2, r2, i2) in zip(a, b):
         assert _same(o1, o2) and r1 == r2 and _same(i1, i2)
+
+
+def _crosses_a_wall(a, b, walls) -> bool:
+    """Whether the segment a-b crosses one of the wall segments (x1, y1, x2, y2)."""
+    p, r = np.asarray(a[:2], float), np.asarray(b[:2], float) - np.asarray(a[:2], float)
+    q, s = walls[:, :2], walls[:, 2:] - walls[:, :2]
+    denom = r[0] * s[:, 1] - r[1] * s[:, 0]
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / denom
+        u = (qp[:, 0] * r[1] - qp[:, 1] * r[0]) / denom
+    return bool(np.any((np.abs(denom) > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)))
+
+
+@pytest.mark.parametrize("kwargs", [{"max_wheel_speed": 200.0, "dt": 1.0}, {"max_wheel_speed": 50.0, "dt": 0.5},
+                                    {"max_wheel_speed": 200.0, "dt": 1.0, "wall_thickness": 0.005}])
+def test_no_accepted_speed_and_time_step_tunnels_through_a_wall(make_env, kwargs):
+    """At the fastest allowed speed and the longest allowed step the body's centre never crosses
+    a wall's centre line between two physics substeps (a step's path may bend through a door)."""
+    env = make_env(camera_shape=(36, 64), **kwargs)
+    env.reset(seed=0)
+    base = env.unwrapped
+    walls = np.asarray(base.world.walls, dtype=float)
+    space, body = base.world.space, base._robot.body
+    path = [np.array(body.position)]
+    physics_step = space.step
+
+    def step_and_record(h):
+        physics_step(h)
+        path.append(np.array(body.position))
+
+    space.step = step_and_record
+    rng = np.random.default_rng(0)
+    collided = 0
+    for step in range(60):
+        action = np.array([1.0, 1.0]) if step % 4 else rng.uniform(-1, 1, 2)  # mostly flat out, some turns
+        _, _, _, _, info = env.step(action)
+        collided += info["collision"]
+        assert base.world.inside(*info["true_pose"][:2])
+    for k in range(1, len(path)):
+        assert not _crosses_a_wall(path[k - 1], path[k], walls), f"substep {k}: {path[k - 1]} -> {path[k]}"
+    assert collided > 10 and len(path) > 60 * base._robot.substeps * 0.99  # it drove into walls, finely stepped

@@ -136,3 +136,18 @@ def test_env_image_matches_camera_and_teleport_turn(camera):
     env.unwrapped.teleport(9.0, 4.7, 0.4)
     obs, *_ = env.step(np.zeros(2))
     np.testing.assert_array_equal(obs["image"], camera.render(np.array([9.0, 4.7, 0.4])))
+
+
+def test_a_noiseless_sensor_runs_the_feature_slam():
+    """sigma 0 is simulated exactly; the filter is told a floor of noise, so it neither divides by
+    zero nor meets a singular innovation covariance."""
+    import gymnasium as gym
+
+    from agents.policies import RandomWalk
+
+    env = gym.make("ScoutSLAM-v0", sigma_range=0.0, sigma_bearing_deg=0.0, camera_shape=(36, 64))
+    obs, info = env.reset(seed=0)
+    policy = RandomWalk(seed=0)
+    for _ in range(300):
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+    assert info["n_features"] > 10 and info["map_error"] < 0.05 and np.isfinite(info["nees"])

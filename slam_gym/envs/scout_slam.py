@@ -421,7 +421,7 @@ class ScoutSLAMEnv(gym.Env):
     def _build_world(self, episode_seed: int) -> None:
         cfg = self.configs
         self._world = World.build(cfg.world, episode_seed, cfg.robot.radius)
-        self._robot = Robot(cfg.robot, self._world.space, self._world.layout.start)
+        self._robot = Robot(cfg.robot, self._world.space, self._world.layout.start, self._world.wall_radius)
         self._sensor = FeatureSensor(cfg.sensor, self._world.features, self._world.space, WALL_CATEGORY)
         self._camera = RingCamera(cfg.camera, self._world.walls)
 

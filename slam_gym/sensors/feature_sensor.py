@@ -84,8 +84,15 @@ class FeatureSensorConfig:
 
     @property
     def measurement_covariance(self) -> np.ndarray:
-        """R = diag(sigma_range^2, sigma_bearing^2), what the SLAM is told."""
-        return np.diag([self.sigma_range**2, math.radians(self.sigma_bearing_deg) ** 2])
+        """R = diag(sigma_range^2, sigma_bearing^2), what the SLAM is told, each SD at least
+        ``ASSUMED_SIGMA_FLOOR``: a noiseless sensor (sigma 0) is simulated exactly, but a filter
+        told R = 0 has singular innovation covariances on a new feature's first sighting."""
+        sigma_range = max(self.sigma_range, ASSUMED_SIGMA_FLOOR[0])
+        sigma_bearing = max(math.radians(self.sigma_bearing_deg), ASSUMED_SIGMA_FLOOR[1])
+        return np.diag([sigma_range**2, sigma_bearing**2])
+
+
+ASSUMED_SIGMA_FLOOR = (1e-3, math.radians(0.01))  # (m, rad): the least noise the SLAM is told
 
 
 class FeatureSensor:
