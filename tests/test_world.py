@@ -132,3 +132,80 @@ def test_a_foreign_file_given_as_layout_is_not_echoed(tmp_path):
     with pytest.raises(ValueError, match="unknown statement") as info:
         load_layout(str(path))
     assert secret not in str(info.value) and len(str(info.value)) < len(str(path)) + 100
+
+
+def test_a_layout_without_start_or_room_starts_where_the_robot_fits(tmp_path):
+    import gymnasium as gym
+
+    path = tmp_path / "box.layout"
+    path.write_text("wall 0 0 4 0\nwall 4 0 4 3\nwall 4 3 0 3\nwall 0 3 0 0\nwall 2 0 2 2\n")
+    env = gym.make("ScoutSLAM-v0", layout=str(path), slam="odometry", camera_shape=(36, 64))
+    _, info = env.reset(seed=0)
+    world = env.unwrapped.world
+    r, c = world.occupancy.cell_of(info["true_pose"][None, :2])
+    assert world.occupancy.reachable[r[0], c[0]]
+    env.close()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("wall 0 0 5 0\n", "span"),  # one wall: no area
+    ("wall 0 0 1e308 0\nwall 0 0 0 3\n", "within"),
+    ("wall 1e300 0 1e300 3\nwall 1e300 3 1.1e300 3\n", "within"),
+    ("wall 0 0 1000 0\nwall 1000 0 1000 1000\nwall 1000 1000 0 1000\nwall 0 1000 0 0\n", "span"),
+    ("wall 0 0 4 0\nwall 4 0 4 3\nwall 4 3 0 3\nwall 0 3 0 0\nstart 9 9 0\n", "outside the building"),
+])
+def test_layouts_beyond_the_limits_are_refused_at_load(tmp_path, text, message):
+    from slam_gym.world.layout import load_layout
+
+    path = tmp_path / "bad.layout"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        load_layout(str(path))
+
+
+def test_a_start_inside_a_wall_is_refused_at_build():
+    from slam_gym.world import World, WorldConfig
+    from slam_gym.world.layout import Layout
+
+    layout = Layout(walls=np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0], [2, 0, 2, 3]]),
+                    start=(2.0, 1.5, 0.0), name="split")
+    with pytest.raises(ValueError, match="inside a wall"):
+        World(layout, None, 0.05, 0.06)
+
+
+def test_too_many_walls_are_refused_and_a_large_floor_builds():
+    from slam_gym.world import World, WorldConfig  # noqa: F401
+    from slam_gym.world.features import make_features
+    from slam_gym.world.layout import MAX_WALLS, Layout, wall_with_doors
+
+    with pytest.raises(ValueError, match="at most"):
+        Layout(walls=np.tile([[0.0, 0.0, 1.0, 1.0]], (MAX_WALLS + 1, 1)), name="many")
+    walls = [[0, 0, 60, 0], [60, 0, 60, 60], [60, 60, 0, 60], [0, 60, 0, 0]]
+    for k in range(1, 15):  # a 60 m x 60 m grid of 4 m rooms with doors: about 850 walls
+        for seg in range(15):
+            walls += wall_with_doors(4.0 * k, 4.0 * seg, 4.0 * k, 4.0 * seg + 4, doors=((2.0, 0.9),))
+            walls += wall_with_doors(4.0 * seg, 4.0 * k, 4.0 * seg + 4, 4.0 * k, doors=((2.0, 0.9),))
+    layout = Layout(walls=np.array(walls), start=(2.0, 2.0, 0.0), name="grid")
+    features = make_features(layout.walls, layout.bounds, 0.045, 1.0, np.random.default_rng(0))
+    world = World(layout, features, 0.05, 0.0585)
+    assert world.occupancy.reachable.sum() * world.occupancy.cell_area > 0.8 * 60 * 60
+    # Every room corner of the grid is a feature (T and X junctions included).
+    assert len(features) > 4 * 14 * 14
+
+
+def test_names_are_one_word_so_save_and_load_round_trip(tmp_path):
+    from slam_gym.world.layout import Layout, Room, load_layout, save_layout
+
+    walls = np.array([[0, 0, 4, 0], [4, 0, 4, 3], [4, 3, 0, 3], [0, 3, 0, 0]], dtype=float)
+    for bad in ("two words", "with#hash", "line\nbreak", ""):
+        with pytest.raises(ValueError, match="one word"):
+            Layout(walls=walls, name=bad)
+        with pytest.raises(ValueError, match="one word"):
+            Room(bad, 0, 0, 1, 1)
+    layout = Layout(walls=walls, rooms=(Room("hall-1", 0.5, 0.5, 3.5, 2.5),), start=(1.0, 1.0, 0.5), name="tiny_flat")
+    save_layout(layout, tmp_path / "my flat #2.layout")
+    again = load_layout(tmp_path / "my flat #2.layout")
+    assert again.name == "tiny_flat" and again.rooms == layout.rooms and again.start == layout.start
+    assert np.array_equal(again.walls, layout.walls)
+    (tmp_path / "my flat #2.layout").write_text("wall 0 0 4 0\nwall 4 0 4 3\nwall 4 3 0 3\nwall 0 3 0 0\n")
+    assert load_layout(tmp_path / "my flat #2.layout").name == "my_flat__2"

@@ -222,7 +222,7 @@ class ScoutSLAMEnv(gym.Env):
         self.slam_seed = int(streams[2])  # what a replay of this episode seeds the SLAM with
         if self._world is None or not cfg.world.fixed:
             self._build_world(int(streams[3] % (2**31)))
-        start = self._world.layout.start
+        start = self._world.start
         pose_option = _checked_options(options)
         if pose_option is not None:
             start = self._checked_pose(*pose_option)
@@ -421,7 +421,7 @@ class ScoutSLAMEnv(gym.Env):
     def _build_world(self, episode_seed: int) -> None:
         cfg = self.configs
         self._world = World.build(cfg.world, episode_seed, cfg.robot.radius)
-        self._robot = Robot(cfg.robot, self._world.space, self._world.layout.start, self._world.wall_radius)
+        self._robot = Robot(cfg.robot, self._world.space, self._world.start, self._world.wall_radius)
         self._sensor = FeatureSensor(cfg.sensor, self._world.features, self._world.space, WALL_CATEGORY)
         self._camera = RingCamera(cfg.camera, self._world.walls)
 

@@ -61,7 +61,8 @@ class WorldConfig:
 
 
 class World:
-    """One built building: layout, ground-truth features, pymunk space with static walls, raster."""
+    """One built building: layout, ground-truth features, pymunk space with static walls, raster,
+    and ``start``, the pose episodes start from (the layout's, or one chosen where the robot fits)."""
 
     def __init__(self, layout: Layout, features: FeatureSet, wall_thickness: float, robot_radius: float):
         self.layout = layout
@@ -69,6 +70,7 @@ class World:
         self.wall_radius = wall_thickness / 2
         self.walls = layout.walls
         self.occupancy = _occupancy(layout, self.wall_radius, robot_radius)
+        self.start = _start_pose(layout, self.occupancy)
         self.space = pymunk.Space()
         self.space.iterations = 10
         # Chipmunk's default slop (0.1 world units) is 10 cm here: far too deep for a 4 cm robot.
@@ -126,13 +128,25 @@ def _occupancy_cached(key: bytes, rooms_start: tuple, wall_radius: float, robot_
 
 def _occupancy(layout: Layout, wall_radius: float, robot_radius: float) -> OccupancyGrid:
     # Rasterising costs tens of ms; an env resets onto the same building many times.
-    start = layout.start[:2] if layout.start is not None else _first_free_point(layout)
-    return _occupancy_cached(layout.walls.tobytes(), tuple(start), wall_radius, robot_radius, layout.walls.shape)
+    start = tuple(layout.start[:2]) if layout.start is not None else None
+    return _occupancy_cached(layout.walls.tobytes(), start, wall_radius, robot_radius, layout.walls.shape)
 
 
-def _first_free_point(layout: Layout) -> tuple[float, float]:
+def _start_pose(layout: Layout, grid: OccupancyGrid) -> tuple[float, float, float]:
+    """The layout's start pose, which must be where the robot fits; without one (no start, no
+    room), the reachable cell nearest the building's centre, facing +x."""
+    if layout.start is not None:
+        r, c = grid.cell_of(np.array([layout.start[:2]]))
+        if not grid.reachable[r[0], c[0]]:
+            raise ValueError(f"layout {layout.name!r}: start {tuple(round(v, 3) for v in layout.start[:2])} is inside "
+                             "a wall, outside the building or somewhere the robot does not fit")
+        return layout.start
     xmin, ymin, xmax, ymax = layout.bounds
-    return (0.5 * (xmin + xmax), 0.5 * (ymin + ymax))
+    try:
+        x, y = grid.reachable_point_near((0.5 * (xmin + xmax), 0.5 * (ymin + ymax)))
+    except ValueError as exc:
+        raise ValueError(f"layout {layout.name!r}: {exc}") from None
+    return (x, y, 0.0)
 
 
 __all__ = [

@@ -48,15 +48,25 @@ def _junction_directions(walls: np.ndarray, tol: float = 1e-6) -> dict[tuple[int
     for x1, y1, x2, y2 in walls:
         junctions.setdefault(key(x1, y1), []).append(math.atan2(y2 - y1, x2 - x1))
         junctions.setdefault(key(x2, y2), []).append(math.atan2(y1 - y2, x1 - x2))
-    # An endpoint that lies inside another wall (a T junction) sees that wall both ways.
+    # An endpoint that lies inside another wall (a T junction) sees that wall both ways. Each
+    # junction is tested against the walls whose bounding box holds it (a few), not all of them.
+    x1, y1, x2, y2 = (walls[:, k] for k in range(4))
+    ex, ey = x2 - x1, y2 - y1
+    order = np.argsort(np.minimum(x1, x2))
+    lo_sorted = np.minimum(x1, x2)[order]
+    hi_x = np.maximum(x1, x2)
+    lo_y, hi_y = np.minimum(y1, y2), np.maximum(y1, y2)
     for k, dirs in junctions.items():
         px, py = k[0] * tol, k[1] * tol
-        for x1, y1, x2, y2 in walls:
-            ex, ey = x2 - x1, y2 - y1
-            length2 = ex * ex + ey * ey
-            s = ((px - x1) * ex + (py - y1) * ey) / length2
-            if 1e-9 < s < 1 - 1e-9 and abs((px - x1) * ey - (py - y1) * ex) / math.sqrt(length2) < tol:
-                a = math.atan2(ey, ex)
+        candidates = order[: np.searchsorted(lo_sorted, px + tol, side="right")]
+        candidates = candidates[(hi_x[candidates] >= px - tol) & (lo_y[candidates] <= py + tol)
+                                & (hi_y[candidates] >= py - tol)]
+        for w in np.sort(candidates):  # in wall order, with Python floats: the same sums as one by one
+            wx1, wy1, wex, wey = float(x1[w]), float(y1[w]), float(ex[w]), float(ey[w])
+            length2 = wex * wex + wey * wey
+            s = ((px - wx1) * wex + (py - wy1) * wey) / length2
+            if 1e-9 < s < 1 - 1e-9 and abs((px - wx1) * wey - (py - wy1) * wex) / math.sqrt(length2) < tol:
+                a = math.atan2(wey, wex)
                 dirs += [a, a + math.pi]
     return junctions
 

@@ -9,7 +9,14 @@ Layout file format (``.layout``, UTF-8 text, one statement per line, ``#`` start
 
 Walls are static pymunk segments of thickness ``WorldConfig.wall_thickness``. The outer walls
 must enclose every room; the building is the bounding box of the walls. A bad file raises
-``ValueError`` naming the file and the line.
+``ValueError`` naming the file and the line. Without ``start`` or ``room`` the robot starts at
+the reachable point nearest the building's centre.
+
+Limits (checked when a layout is made or loaded): at most ``MAX_WALLS`` walls, coordinates within
+``MAX_COORDINATE`` m of the origin, a building at most ``MAX_EXTENT`` m on a side and at least
+``MIN_EXTENT`` m on each; names (of the layout and its rooms) are single words without ``#``, so
+that ``save_layout`` and ``load_layout`` round-trip. A 100 m x 100 m floor of a few thousand
+walls builds in seconds.
 """
 
 from __future__ import annotations
@@ -23,6 +30,17 @@ import numpy as np
 from slam_gym import validation as check
 from slam_gym.atomic_file import write_atomically
 
+MAX_WALLS = 5000
+MAX_COORDINATE = 1e4  # m
+MAX_EXTENT = 200.0  # m, the building's bounding box on either side
+MIN_EXTENT = 0.5  # m
+
+
+def _check_name(kind: str, name) -> str:
+    if not isinstance(name, str) or not name or any(ch.isspace() for ch in name) or "#" in name:
+        raise ValueError(f"{kind} name {check.excerpt(str(name))!r} must be one word without spaces or '#'")
+    return name
+
 
 @dataclass(frozen=True)
 class Room:
@@ -33,6 +51,7 @@ class Room:
     y1: float
 
     def __post_init__(self) -> None:
+        _check_name("room", self.name)
         for name in ("x0", "y0", "x1", "y1"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
@@ -52,19 +71,37 @@ class Layout:
     _bounds: tuple[float, float, float, float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        _check_name("layout", self.name)
         walls = np.asarray(self.walls, dtype=float)
         if walls.ndim != 2 or walls.shape[1] != 4 or len(walls) == 0:
             raise ValueError(f"layout {self.name!r}: walls must be an (N, 4) array with N >= 1")
+        if len(walls) > MAX_WALLS:
+            raise ValueError(f"layout {self.name!r}: {len(walls)} walls; at most {MAX_WALLS}")
         if not np.all(np.isfinite(walls)):
             raise ValueError(f"layout {self.name!r}: wall coordinates must be finite")
+        if np.abs(walls).max() > MAX_COORDINATE:
+            raise ValueError(f"layout {self.name!r}: wall coordinates must lie within {MAX_COORDINATE:g} m of the origin")
         if np.any(np.hypot(walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]) <= 0):
             raise ValueError(f"layout {self.name!r}: a wall has zero length")
         walls.setflags(write=False)
         object.__setattr__(self, "walls", walls)
         xs, ys = walls[:, [0, 2]], walls[:, [1, 3]]
-        object.__setattr__(self, "_bounds", (xs.min(), ys.min(), xs.max(), ys.max()))
+        bounds = (xs.min(), ys.min(), xs.max(), ys.max())
+        width, height = bounds[2] - bounds[0], bounds[3] - bounds[1]
+        if max(width, height) > MAX_EXTENT or min(width, height) < MIN_EXTENT:
+            raise ValueError(f"layout {self.name!r}: the walls span {width:.3g} m x {height:.3g} m; a building must be "
+                             f"{MIN_EXTENT:g} to {MAX_EXTENT:g} m on each side")
+        object.__setattr__(self, "_bounds", bounds)
         if self.start is not None:
-            object.__setattr__(self, "start", tuple(float(v) for v in self.start))
+            try:
+                start = tuple(check.number(f"start[{k}]", v) for k, v in enumerate(self.start))
+            except TypeError:
+                start = ()
+            if len(start) != 3:
+                raise ValueError(f"layout {self.name!r}: start must be (x, y, theta)")
+            if not (bounds[0] < start[0] < bounds[2] and bounds[1] < start[1] < bounds[3]):
+                raise ValueError(f"layout {self.name!r}: start {start[:2]} is outside the building {bounds}")
+            object.__setattr__(self, "start", start)
         if self.start is None and self.rooms:
             cx, cy = self.rooms[0].center
             object.__setattr__(self, "start", (cx, cy, 0.0))
@@ -88,7 +125,7 @@ def load_layout(path: str | os.PathLike) -> Layout:
     walls: list[list[float]] = []
     rooms: list[Room] = []
     start = None
-    name = os.path.splitext(os.path.basename(path))[0]
+    name = "".join("_" if ch.isspace() or ch == "#" else ch for ch in os.path.splitext(os.path.basename(path))[0]) or "custom"
     arity = {"wall": 4, "room": 5, "start": 3, "name": 1}
     for lineno, raw in enumerate(lines, start=1):
         tokens = raw.split("#", 1)[0].split()
