@@ -96,6 +96,12 @@ def test_layout_file_round_trip_and_loads_into_env(tmp_path):
         ("wall 0 0 1 1\nroom r 2 2 1 1\n", ":2: room needs"),
         ("wall 0 0 1 nan\n", ":1: 'wall' values must be finite"),
         ("# nothing\n", "needs at least one 'wall'"),
+        # The limits of the whole building (module docstring of slam_gym.world.layout).
+        ("wall 0 0 5 0\n", "span"),  # one wall: no area
+        ("wall 0 0 1e308 0\nwall 0 0 0 3\n", "within"),
+        ("wall 1e300 0 1e300 3\nwall 1e300 3 1.1e300 3\n", "within"),
+        ("wall 0 0 1000 0\nwall 1000 0 1000 1000\nwall 1000 1000 0 1000\nwall 0 1000 0 0\n", "span"),
+        ("wall 0 0 4 0\nwall 4 0 4 3\nwall 4 3 0 3\nwall 0 3 0 0\nstart 9 9 0\n", "outside the building"),
     ],
 )
 def test_corrupt_layout_files_name_file_and_line(tmp_path, text, message):
@@ -145,22 +151,6 @@ def test_a_layout_without_start_or_room_starts_where_the_robot_fits(tmp_path):
     r, c = world.occupancy.cell_of(info["true_pose"][None, :2])
     assert world.occupancy.reachable[r[0], c[0]]
     env.close()
-
-
-@pytest.mark.parametrize("text, message", [
-    ("wall 0 0 5 0\n", "span"),  # one wall: no area
-    ("wall 0 0 1e308 0\nwall 0 0 0 3\n", "within"),
-    ("wall 1e300 0 1e300 3\nwall 1e300 3 1.1e300 3\n", "within"),
-    ("wall 0 0 1000 0\nwall 1000 0 1000 1000\nwall 1000 1000 0 1000\nwall 0 1000 0 0\n", "span"),
-    ("wall 0 0 4 0\nwall 4 0 4 3\nwall 4 3 0 3\nwall 0 3 0 0\nstart 9 9 0\n", "outside the building"),
-])
-def test_layouts_beyond_the_limits_are_refused_at_load(tmp_path, text, message):
-    from slam_gym.world.layout import load_layout
-
-    path = tmp_path / "bad.layout"
-    path.write_text(text)
-    with pytest.raises(ValueError, match=message):
-        load_layout(str(path))
 
 
 def test_a_start_inside_a_wall_is_refused_at_build():

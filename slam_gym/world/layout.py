@@ -162,7 +162,10 @@ def load_layout(path: str | os.PathLike) -> Layout:
             start = tuple(values)
     if not walls:
         raise ValueError(f"{path}: a layout needs at least one 'wall' line")
-    return Layout(walls=np.array(walls), rooms=tuple(rooms), start=start, name=name)
+    try:
+        return Layout(walls=np.array(walls), rooms=tuple(rooms), start=start, name=name)
+    except ValueError as exc:  # a limit of the whole building: name the file
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def save_layout(layout: Layout, path: str | os.PathLike) -> None:
