@@ -66,3 +66,31 @@ def test_estimate_beats_dead_reckoning_on_the_revisited_places(loop_run):
     map_error = infos[-1]["map_error"]
     assert map_error == pytest.approx(np.sqrt(np.mean(np.sum((np.array(slam.node_poses)[nodes, :2] - truth) ** 2, 1))))
     assert map_error < 0.8 * dr_error, (method, map_error, dr_error)
+
+
+@pytest.mark.parametrize("estimator", ["batch", "spring"])
+def test_windowed_revisits_track_the_full_solve_at_bounded_cost(estimator):
+    """Past ``incremental_from`` nodes a revisit moves only the last ``window`` nodes, and the
+    whole graph is re-solved each time it has grown by ``full_solve_growth``: the estimate stays
+    near the full solve's, the map is as good, and the nodes a step's solve moves stay bounded."""
+    from slam_gym.posegraph import optimize
+
+    def run(settings):
+        env = gym.make("ScoutSLAM-v0", slam="appearance", camera_shape=(40, 256),
+                       slam_config={"estimator": estimator, **settings})
+        infos = drive_corridor_loop(env, 3200)
+        slam = env.unwrapped.slam
+        return slam, infos[-1]
+
+    windowed, info = run({"incremental_from": 100, "window": 40, "full_solve_growth": 0.25})
+    whole, info_whole = run({"incremental_from": None})
+    assert windowed.n_nodes > 200 and len(windowed.revisits) > 50
+    assert windowed.revisits == whole.revisits  # the same places recognised
+    full = optimize(windowed.graph(), method=estimator).poses
+    deviation = np.hypot(*(full[:, :2] - np.array(windowed.node_poses)[:, :2]).T)
+    assert deviation.max() < 0.25, deviation.max()
+    assert info["map_error"] < 1.2 * info_whole["map_error"] + 0.02
+    # A windowed step moves at most ``window`` nodes; whole solves come about every 25% of growth.
+    assert windowed.solved_nodes <= 40 or windowed.solved_nodes == windowed.n_nodes
+    windowed.solve_full()
+    assert np.allclose(np.array(windowed.node_poses), full, atol=1e-3)  # the full solve, to its tolerance

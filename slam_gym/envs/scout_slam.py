@@ -180,7 +180,9 @@ class ScoutSLAMEnv(gym.Env):
       (int8) instead of ``MultiBinary`` (same values), a Dict observation comes in its space's
       sorted key order and the flat one in that order too, the flat default leaves the image out,
       ``metadata["render_fps"]`` is ``1 / dt``, and ``reset`` options other than ``pose`` are a
-      ``ValueError``.
+      ``ValueError``. The appearance SLAM re-solves a window of recent nodes past 400 nodes (about
+      4,800 steps) and the whole graph at every 25% of growth, so its estimates in long episodes
+      differ slightly from whole solves at every revisit.
 
     ## References
 

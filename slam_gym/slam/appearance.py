@@ -11,7 +11,13 @@ Arrays and images in, estimates out; no Gymnasium, no pymunk.
   position-only edge ``z = 0 = X_pj - X_pi`` with covariance ``N``, the locus of places the KLT
   test calls identical (``place_sigma`` metres, isotropic).
 * At each revisit the chosen estimator re-solves the graph (``"batch"``: linearised ML by
-  Gauss-Newton, eq. 6; ``"iekf"``; ``"spring"``), seeded with the current estimates.
+  Gauss-Newton, eq. 6; ``"iekf"``; ``"spring"``), seeded with the current estimates. Up to
+  ``incremental_from`` nodes that is the whole graph, as in the paper. Beyond, a revisit re-solves
+  the last ``window`` nodes with the older ones held at their estimates (the exact optimum of that
+  sub-problem: a revisit edge to a held node is the same linear constraint on the window's first,
+  fixed node), and the whole graph is re-solved only when it has grown by ``full_solve_growth``
+  since the last whole solve. The cost of a step then stays bounded as the episode grows (amortised
+  over the whole solves), and after each whole solve the estimate is the full solve's.
 
 The landmarks of this SLAM are the revisited places (sec. IV-A: "landmarks correspond to sensor
 readings taken at various positions along the path"): ``landmark_nodes`` lists every node that is
@@ -20,6 +26,7 @@ an end of a revisit edge.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -43,6 +50,11 @@ class AppearanceSLAMConfig:
     exclude_recent_distance: travel (m) within which earlier nodes are not revisit candidates
         (the previous nodes always look alike).
     recognizer: the KLT place sensor's settings (a ``PlaceRecognizerConfig`` or a dict of its fields).
+    incremental_from: nodes from which a revisit re-solves a window instead of the whole graph
+        (None: always the whole graph).
+    window: nodes a windowed re-solve moves (the most recent).
+    full_solve_growth: the whole graph is re-solved once it holds this fraction more nodes than at
+        the last whole solve.
     """
 
     node_spacing: float = 0.3
@@ -50,6 +62,9 @@ class AppearanceSLAMConfig:
     place_sigma: float = 0.15
     exclude_recent_distance: float = 1.5
     recognizer: PlaceRecognizerConfig = field(default_factory=PlaceRecognizerConfig)
+    incremental_from: int | None = 400
+    window: int = 200
+    full_solve_growth: float = 0.25
 
     def __post_init__(self) -> None:
         check.number("node_spacing", self.node_spacing, 0.0, 100.0, low_open=True)
@@ -57,6 +72,9 @@ class AppearanceSLAMConfig:
         check.number("place_sigma", self.place_sigma, 0.0, 100.0, low_open=True)
         check.number("exclude_recent_distance", self.exclude_recent_distance, 0.0, 1e4)
         object.__setattr__(self, "recognizer", check.component("recognizer", self.recognizer, PlaceRecognizerConfig))
+        check.optional_integer("incremental_from", self.incremental_from, 2)
+        check.integer("window", self.window, 2)
+        check.number("full_solve_growth", self.full_solve_growth, 0.0, 10.0, low_open=True)
 
     @property
     def exclude_recent_nodes(self) -> int:
@@ -86,6 +104,9 @@ class AppearanceSLAM:
         self.node_covariances: list[np.ndarray] = []
         self.odometry_edges: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self.revisits: list[tuple[int, int]] = []
+        self._revisit_new: list[int] = []  # the new node of each revisit (increasing), to find a window's
+        self._full_at = 0  # nodes at the last whole solve
+        self.solved_nodes = 0  # nodes the last solve moved (the cost of a step that solves)
         self._pose0 = np.asarray(pose0, dtype=float).copy()
         self._since = DeadReckoning(np.zeros(3))  # odometry since the last node, in its frame
         self._travel = 0.0
@@ -139,6 +160,7 @@ class AppearanceSLAM:
         if match is None:
             return node, None
         self.revisits.append((int(match.node), node))
+        self._revisit_new.append(node)
         self._solve()
         return node, (int(match.node), node)
 
@@ -167,6 +189,42 @@ class AppearanceSLAM:
         )
 
     def _solve(self) -> None:
+        cfg, n = self.config, self.n_nodes
+        if cfg.incremental_from is None or n < cfg.incremental_from or n >= self._full_at * (1 + cfg.full_solve_growth):
+            self.solve_full()
+        else:
+            self._solve_window(max(0, n - cfg.window))
+
+    def solve_full(self) -> None:
+        """Re-solve the whole graph (what every revisit does below ``incremental_from`` nodes)."""
         result = optimize(self.graph(), method=self.config.estimator)
         self.node_poses = [p.copy() for p in result.poses]
+        self._full_at = self.solved_nodes = self.n_nodes
+
+    def _solve_window(self, first: int) -> None:
+        """Re-solve nodes ``first`` .. last with the older ones held (module docstring)."""
+        n = self.n_nodes
+        poses = np.array(self.node_poses[first:])
+        odometry = self.odometry_edges[len(self.odometry_edges) - (n - 1 - first):]
+        i = np.array([e[0] - first for e in odometry], dtype=np.int64)
+        j = np.array([e[1] - first for e in odometry], dtype=np.int64)
+        z = np.array([e[2] for e in odometry]).reshape(-1, 3)
+        info = np.array([e[3] for e in odometry]).reshape(-1, 3, 3)
+        pi, pj, pz = [], [], []
+        anchor = poses[0, :2]
+        for a, b in self.revisits[bisect.bisect_left(self._revisit_new, first + 1):]:
+            if a >= first:
+                pi.append(a - first)
+                pz.append(np.zeros(2))
+            else:  # p_b - p_a = 0 with p_a held: p_b - p_first = p_a - p_first
+                pi.append(0)
+                pz.append(self.node_poses[a][:2] - anchor)
+            pj.append(b - first)
+        place_info = np.eye(2) / self.config.place_sigma**2
+        graph = PoseGraph(poses, i, j, z, info, position_i=np.array(pi, dtype=np.int64),
+                          position_j=np.array(pj, dtype=np.int64), position_measurements=np.array(pz).reshape(-1, 2),
+                          position_information=np.repeat(place_info[None], len(pi), axis=0))
+        result = optimize(graph, method=self.config.estimator)
+        self.node_poses[first:] = [p.copy() for p in result.poses]
+        self.solved_nodes = n - first
 
