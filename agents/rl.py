@@ -236,7 +236,8 @@ def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps
 
 def learning_curve(out: str) -> str | None:
     """``out/learning_curve.png``: training episodes' final coverage (monitor files, a moving
-    mean) and the held-out evaluation coverage (``eval.csv``) against training steps."""
+    mean), the held-out evaluation coverage (``eval.csv``) and the step of the best model against
+    training steps."""
     from agents.results_io import save_figure
 
     episodes = _monitor_episodes(os.path.join(out, "monitor"))
@@ -256,7 +257,10 @@ def learning_curve(out: str) -> str | None:
             if rows:
                 ts = sorted({int(r["timesteps"]) for r in rows})
                 ax.plot(ts, [np.mean([float(r["coverage"]) for r in rows if int(r["timesteps"]) == t]) for t in ts],
-                        "o-", color=color, label=f"held-out {layout}")
+                        "o-", color=color, label=f"validation seeds, {layout} (deterministic policy)")
+        best = _read_json(os.path.join(out, "best_model.json"))
+        if best and "selected_at" in best:
+            ax.axvline(best["selected_at"], color="0.3", ls=":", lw=1, label="best on validation (best_model.pt)")
         ax.set_xlabel("training steps")
         ax.set_ylabel("coverage at episode end")
         ax.legend(loc="lower right", fontsize=8)
@@ -282,6 +286,14 @@ def _monitor_episodes(folder: str) -> list[dict]:
                 except (KeyError, ValueError):
                     continue  # a torn last line of a killed run
     return sorted(rows, key=lambda r: r["t"])
+
+
+def _read_json(path: str) -> dict | None:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
 
 
 def _read_csv(path: str) -> list[dict]:
