@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import re
 import datetime
 import json
 import os
@@ -68,6 +69,9 @@ SECTIONS = {
                            [[sys.executable, "{root}/benchmarks/posegraph_vs_gtsam.py", "--repeats", "3"]], [], {}),
     "place_recognition_query": ("Place-recognition query time",
                                 [[sys.executable, "{root}/benchmarks/place_recognition_query.py"]], [], {}),
+    "appearance_long_episode": ("Appearance SLAM: per-step cost and memory against episode length",
+                                [[sys.executable, "{root}/benchmarks/appearance_long_episode.py", "--steps", "100000",
+                                  "--peer-steps", "20000"]], [], {}),
     "eval_throughput": ("Evaluation episodes per minute and PPO steps per second",
                         [[sys.executable, "{root}/benchmarks/eval_throughput.py", "--episodes", "6",
                           "--max-steps", "300", "--ppo-steps", "2048"]], [], {}),
@@ -217,12 +221,14 @@ def _policies(folder):
               for layout in ("office", "random") if ("ppo", layout) in coverage]
     config = ",".join(f"{k}={v}" for k, v in train["env_kwargs"].items()
                       if k not in ("observation_keys", "flatten_observation"))
+    table = re.sub(r"ppo:\S*?/agents/models/", "ppo:agents/models/", (folder / "summary.md").read_text())
     return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "
             f"--timesteps {train['timesteps']} --envs {train['n_envs']} --seed {train['seed']} --config {config} "
             f"--keys {','.join(train['env_kwargs']['observation_keys'])}` in {train['train_seconds'] / 60:.0f} min "
-            f"({train['steps_per_second']:.0f} steps/s), on random buildings; it is evaluated on seeds it never "
-            "trained on, with the scripted policies:", ""] + \
-        (folder / "summary.md").read_text().rstrip("\n").splitlines() + \
+            f"({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at step "
+            f"{train['selected_at']}, the best on the validation seeds (`best_model.pt`). It is evaluated beside the "
+            "scripted policies on seeds no training episode used, and in the office, a building it never saw:", ""] + \
+        table.rstrip("\n").splitlines() + \
         ["", "PPO coverage: " + "; ".join(ratios) + ".", "",
          "![PPO learning curve](ppo_learning_curve.png)"]
 
@@ -230,7 +236,7 @@ def _policies(folder):
 RENDERERS = {"demo": _demo, "relocation": _relocation, "memory": _memory, "noise_sweep": _noise_sweep,
              "policies": _policies, "env_throughput": _stdout, "ekf_step_cost": _stdout, "cml_stress": _markdown,
              "odometry_consistency": _stdout, "posegraph_vs_gtsam": _stdout, "place_recognition_query": _stdout,
-             "eval_throughput": _stdout}
+             "appearance_long_episode": _stdout, "eval_throughput": _stdout}
 
 
 def main() -> None:

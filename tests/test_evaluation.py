@@ -199,8 +199,8 @@ def test_exploration_speed_is_measured_against_the_frontier_explorer_on_the_same
 
 
 def test_the_shipped_baseline_loads_and_explores_more_than_the_random_walk():
-    """``agents/models/ppo_exploration.pt`` (weights only) rebuilds from its JSON and, on a random
-    building no training episode used, covers more than the random walk in the same episode."""
+    """``agents/models/ppo_exploration.pt`` (weights only) rebuilds from its JSON and, in the
+    office (never a training building), covers clearly more than the random walk."""
     pytest.importorskip("stable_baselines3")
     from agents.evaluation import run_episode
     from agents.rl import BASELINE_MODEL
@@ -208,6 +208,6 @@ def test_the_shipped_baseline_loads_and_explores_more_than_the_random_walk():
     settings = json.loads(open(BASELINE_MODEL[:-3] + ".json").read())
     assert settings["env_kwargs"]["observation_keys"][0] == "local_map"
     assert os.path.getsize(BASELINE_MODEL) < 5e6
-    ppo = run_episode(f"ppo:{BASELINE_MODEL}", "random", 100_007, {}, max_steps=400)[0]
-    walk = run_episode("random", "random", 100_007, {}, max_steps=400)[0]
-    assert ppo["coverage"] > walk["coverage"], (ppo["coverage"], walk["coverage"])
+    ppo = run_episode(f"ppo:{BASELINE_MODEL}", "office", 100_007, {}, max_steps=600)[0]
+    walk = run_episode("random", "office", 100_007, {}, max_steps=600)[0]
+    assert ppo["coverage"] > 1.2 * walk["coverage"], (ppo["coverage"], walk["coverage"])
