@@ -125,7 +125,7 @@ def evaluate(args: argparse.Namespace) -> int:
             if name.startswith("ppo:"):  # fails now, not in a worker
                 agent = evaluation.make_policy(name, 0, args.trust_pickle)
                 for config in configs:
-                    evaluation.check_policy_config(name, agent.env_kwargs, config)
+                    evaluation.check_policy_config(name, agent, config)
     except ValueError as exc:
         raise SystemExit(f"slam-gym eval: {exc}") from None
     tasks = list(evaluation.episode_tasks(policies, layouts, seeds, configs, args.max_steps, args.trust_pickle))
@@ -355,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy-type", choices=["multi", "mlp"], default="multi",
                    help="multi: CNN on local_map + MLP on the vectors; mlp: flat observation")
     p.add_argument("--max-steps", type=_positive_int, default=1000, help="episode length while training")
-    p.add_argument("--config", default="layout=random", help="env keywords key=value[,key=value]")
+    p.add_argument("--config", default="", help="env keywords key=value[,key=value] (layout=random unless given)")
     p.add_argument("--keys", default=",".join(("local_map", "odometry", "pose_uncertainty")),
                    help="observation keys the agent gets (comma list; flat keys with --policy-type mlp)")
     p.add_argument("--eval-every", type=_non_negative_int, default=50_000,

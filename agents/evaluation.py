@@ -27,6 +27,7 @@ import slam_gym  # noqa: F401
 from agents.policies import FrontierExplorer, PlanFollower, RandomWalk, WallFollower
 from agents.routes import CORRIDOR_LOOP
 from slam_gym.config import OBSERVATION_KEYS
+from slam_gym.validation import json_native
 
 SCRIPTED = ("random", "wall", "frontier", "plan")
 CURVE_STRIDE = 5  # steps between the stored coverage-curve points
@@ -64,17 +65,22 @@ def check_config(config: dict) -> None:
             raise ValueError(f"--config {key}=...: give it as {flag}, which sets it for every episode")
 
 
-def check_policy_config(policy: str, model_kwargs: dict, config: dict) -> None:
-    """A PPO model's saved environment settings must not conflict with the run's configuration:
-    the model's would win, and the row would record a configuration that did not run."""
+def check_policy_config(policy: str, agent, config: dict) -> None:
+    """A PPO model's saved environment settings must not conflict with the run's configuration
+    (the model's would win, and the row would record a configuration that did not run), and the
+    environment the run builds must give the observations the model was trained on."""
+    model_kwargs = agent.env_kwargs
     for key, value in config.items():
-        if key in model_kwargs and key not in TASK_SETTINGS and _same(model_kwargs[key]) != _same(value):
+        if key in model_kwargs and key not in TASK_SETTINGS and json_native(model_kwargs[key]) != json_native(value):
             raise ValueError(f"{policy} was trained with {key}={model_kwargs[key]!r}; --config {key}={value!r} "
                              "conflicts with it (drop it, or evaluate that model in its own configuration)")
-
-
-def _same(value):
-    return [_same(v) for v in value] if isinstance(value, (list, tuple)) else value
+    env = gym.make("ScoutSLAM-v0", **{"observation_keys": POLICY_KEYS, **config, **model_kwargs})
+    try:
+        agent.check_observation_space(env.observation_space)
+    except ValueError as exc:
+        raise ValueError(f"{policy} with --config {config}: {exc}") from None
+    finally:
+        env.close()
 
 
 def run_episode(policy: str, layout: str, seed: int, config: dict, max_steps: int,
@@ -206,6 +212,8 @@ def parse_seeds(text: str) -> list[int]:
                 seeds.extend(range(lo, hi + 1))
             else:
                 seeds.append(int(part))
+            if len(seeds) > MAX_SEEDS:
+                raise OverflowError
     except ValueError:
         raise ValueError(f"--seeds {text!r}: use a range like 0-9, a number, or a comma list") from None
     except OverflowError:

@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from slam_gym.atomic_file import write_atomically
+from slam_gym.validation import json_native
 
 TRAIN_KEYS = ("pose_estimate", "pose_uncertainty", "odometry", "ranges")  # the flat, reactive variant
 LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
@@ -91,13 +92,18 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     torch.set_num_threads(1)
-    config = {"layout": "random"} if config is None else config
+    config = {"layout": "random", **(config or {})}  # random buildings unless the config names a layout
     kwargs = env_kwargs_for(policy_type, keys, config)
-    gym.make(ENV_ID, **kwargs).close()  # validate the configuration before starting workers
+    probe = gym.make(ENV_ID, **kwargs)  # validate the configuration before starting workers
+    if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
+        raise ValueError("local_map_size must be at least 36 for the CNN (NatureCNN's 8x8, 4x4, 3x3 strides)")
+    probe.close()
     os.makedirs(out, exist_ok=True)
     checkpoint = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.isfile(checkpoint):
         raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+    resumed_at = int(torch.load(checkpoint, weights_only=True)["num_timesteps"]) if resume else 0
+    _prepare_logs(out, resumed_at if resume else None)
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
@@ -112,7 +118,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
         state = torch.load(checkpoint, weights_only=True)
         model.policy.load_state_dict(state["policy"])
         model.policy.optimizer.load_state_dict(state["optimizer"])
-        model.num_timesteps = done_before = int(state["num_timesteps"])
+        model.num_timesteps = done_before = resumed_at
     formats = ["csv"]
     try:
         import tensorboard  # noqa: F401
@@ -121,7 +127,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     except ImportError:
         pass
     model.set_logger(configure(out, formats))
-    meta = {"env_kwargs": {k: list(v) if isinstance(v, tuple) else v for k, v in kwargs.items()},
+    meta = {"env_kwargs": json_native(kwargs), "observation_order": sorted(kwargs["observation_keys"]),
             "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": PPO_SETTINGS,
             "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs}
     callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta)
@@ -138,6 +144,30 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     _save_checkpoint(model, checkpoint)
     learning_curve(out)
     return {"model": path, **json.loads(open(path[:-3] + ".json", encoding="utf-8").read())}
+
+
+def _prepare_logs(out: str, resumed_at: int | None) -> None:
+    """A fresh run (``resumed_at`` None) starts its logs and best model anew in ``out``; a resumed
+    one keeps them: the earlier ``progress.csv`` (which SB3's logger would truncate) is kept as
+    ``progress-to-STEPS.csv``, and evaluations after the checkpoint (to be run again) are dropped."""
+    evals = os.path.join(out, "eval.csv")
+    if resumed_at is None:
+        for name in ("eval.csv", "best_model.pt", "best_model.json"):
+            if os.path.isfile(os.path.join(out, name)):
+                os.unlink(os.path.join(out, name))
+        return
+    progress = os.path.join(out, "progress.csv")
+    if os.path.isfile(progress):
+        os.replace(progress, os.path.join(out, f"progress-to-{resumed_at}.csv"))
+    rows = [r for r in _read_csv(evals) if int(r["timesteps"]) <= resumed_at]
+    if os.path.isfile(evals):
+        import io
+
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=["timesteps", "layout", "seed", "coverage"])
+        writer.writeheader()
+        writer.writerows(rows)
+        write_atomically(evals, buf.getvalue())
 
 
 def save_policy(policy, path: str, meta: dict) -> None:
@@ -213,9 +243,8 @@ def _callback(*args):
 def _best_so_far(path: str) -> float:
     """The validation coverage of the best model saved at ``path`` (-1 when there is none)."""
     try:
-        with open(path[:-3] + ".json", encoding="utf-8") as fh:
-            return float(json.load(fh)["validation_coverage"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return float((_read_json(path[:-3] + ".json") or {})["validation_coverage"])
+    except (KeyError, TypeError, ValueError):
         return -1.0
 
 
@@ -279,13 +308,30 @@ def _monitor_episodes(folder: str) -> list[dict]:
     for name in sorted(os.listdir(folder)):
         if name.endswith(".monitor.csv"):
             with open(os.path.join(folder, name), encoding="utf-8") as fh:
-                lines = [line for line in fh if not line.startswith("#")]
-            for row in csv.DictReader(lines):
+                lines = fh.readlines()
+            # Each run (a resume appends) writes a '#{"t_start": ...}' header; t counts from it.
+            t_start = 0.0
+            for line in lines:
+                if line.startswith("#"):
+                    t_start = float((_json_or_none(line[1:]) or {}).get("t_start", t_start))
+                    continue
+                if line.startswith("r,"):
+                    header = line.strip().split(",")
+                    continue
+                values = dict(zip(header, line.strip().split(",")))
                 try:
-                    rows.append({"l": int(row["l"]), "t": float(row["t"]), "coverage": float(row["coverage"])})
+                    rows.append({"l": int(values["l"]), "t": t_start + float(values["t"]),
+                                 "coverage": float(values["coverage"])})
                 except (KeyError, ValueError):
                     continue  # a torn last line of a killed run
     return sorted(rows, key=lambda r: r["t"])
+
+
+def _json_or_none(text: str):
+    try:
+        return json.loads(text)
+    except ValueError:
+        return None
 
 
 def _read_json(path: str) -> dict | None:
@@ -336,17 +382,19 @@ class PPOPolicy:
         try:
             with open(meta_path, encoding="utf-8") as fh:
                 meta = json.load(fh)
-            kwargs = dict(meta["env_kwargs"])
-            kwargs["observation_keys"] = tuple(kwargs["observation_keys"])
-            for key in ("camera_shape",):
-                if key in kwargs and isinstance(kwargs[key], list):
-                    kwargs[key] = tuple(kwargs[key])
+            kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env_kwargs"].items()}
             policy_type = meta.get("policy_type", "mlp")
             policy_kwargs = meta.get("policy_kwargs", {})
         except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
             raise ValueError(f"ppo:{path}: {meta_path} is not a model's settings file ({exc})") from None
         self.env_kwargs = kwargs
         self.meta = meta
+        keys = list(kwargs["observation_keys"])
+        if policy_type == "mlp" and meta.get("observation_order", keys) != sorted(keys):
+            # Flat vectors follow the space's sorted key order; a model that learned another order
+            # would read permuted inputs without any error.
+            raise ValueError(f"ppo:{path}: this flat model was trained on the keys in the order {keys}, the "
+                             f"environment flattens them as {sorted(keys)}; retrain it")
         if os.path.isfile(stem + ".pt") and not path.endswith(".zip"):
             env = gym.make(ENV_ID, **kwargs)
             space, action_space = env.observation_space, env.action_space
@@ -366,6 +414,12 @@ class PPOPolicy:
             from stable_baselines3 import PPO
 
             self.policy = PPO.load(stem + ".zip", device="cpu").policy
+
+    def check_observation_space(self, space) -> None:
+        """ValueError unless ``space`` (an environment's) gives what this model was trained on."""
+        if _policy_space(space) != self.policy.observation_space:
+            raise ValueError(f"the environment's observation space {space} is not the model's "
+                             f"{self.policy.observation_space} (a setting such as local_map_size or camera_shape differs)")
 
     def reset(self, seed: int | None = None) -> None:
         pass

@@ -117,3 +117,13 @@ def excerpt(raw: bytes | str, limit: int = 40) -> str:
     text = repr(raw[:limit])
     text = text[2:-1] if isinstance(raw, bytes) else text[1:-1]
     return text + ("..." if len(raw) > limit else "")
+
+
+def json_native(value: Any) -> Any:
+    """``value`` with tuples as lists, inside lists and dicts too: what a JSON round trip gives
+    back, so that settings compare equal before and after one."""
+    if isinstance(value, (tuple, list)):
+        return [json_native(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_native(v) for k, v in value.items()}
+    return value

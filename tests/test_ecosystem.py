@@ -101,6 +101,12 @@ def test_bad_reset_options_are_named(options, message):
         env.reset(seed=0, options=options)
     obs, info = env.reset(seed=0, options={"pose": (6.0, 4.7, 0.5)})
     assert info["true_pose"][2] == pytest.approx(0.5)
+    env.step(np.array([0.5, 0.5]))
+    with pytest.raises(ValueError):
+        env.reset(seed=1, options=options)
+    # A refused reset changes nothing: the episode goes on where it was.
+    _, _, _, _, info = env.step(np.array([0.5, 0.5]))
+    assert env.episode_steps == 2 and info["true_pose"][2] == pytest.approx(0.5, abs=0.05)
 
 
 @pytest.mark.filterwarnings("ignore:.*not in the possible render_modes:UserWarning")
@@ -126,8 +132,16 @@ def test_numpy_scalars_of_the_right_kind_are_accepted(kwargs):
     env = gym.make("ScoutSLAM-v0", **{**FAST, **kwargs})
     obs, _ = env.reset(seed=0)
     env.step(np.zeros(2))
-    for field, value in kwargs.items():  # stored as Python numbers: JSON-serialisable, hashable
-        assert "numpy" not in repr(env.unwrapped.configs)
+    import dataclasses
+
+    def numpy_values(obj):
+        if dataclasses.is_dataclass(obj):
+            return [v for f in dataclasses.fields(obj) for v in numpy_values(getattr(obj, f.name))]
+        if isinstance(obj, (tuple, list)):
+            return [v for item in obj for v in numpy_values(item)]
+        return [obj] if isinstance(obj, np.generic) else []
+
+    assert numpy_values(env.unwrapped.configs) == []  # stored as Python numbers: JSON-serialisable, hashable
     env.close()
 
 

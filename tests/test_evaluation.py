@@ -124,6 +124,11 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     assert main(["train", "--timesteps", "1024", "--resume"] + fast) == 0  # continues to 1024 in all
     assert json.loads((out / "ppo_model.json").read_text())["timesteps"] == 1024
     assert len((out / "eval.csv").read_text().splitlines()) == 1 + 8
+    assert (out / "progress-to-512.csv").is_file()  # the first run's log, which SB3 would truncate
+    from agents.rl import _monitor_episodes
+
+    ends = [e["t"] for e in _monitor_episodes(str(out / "monitor"))]
+    assert len(ends) >= 16 and ends == sorted(ends)
     policy = PPOPolicy(str(out / "ppo_model.pt"))
     import gymnasium as gym
 
@@ -156,7 +161,7 @@ def test_loading_a_model_never_runs_code_from_it(tmp_path):
     from agents.rl import PPOPolicy
 
     target = tmp_path / "pwned"
-    settings = {"env_kwargs": {"observation_keys": ["pose_estimate", "odometry"], "flatten_observation": True,
+    settings = {"env_kwargs": {"observation_keys": ["odometry", "pose_estimate"], "flatten_observation": True,
                                "slam": "odometry"}, "policy_type": "mlp"}
     (tmp_path / "m.json").write_text(json.dumps(settings))
     with open(tmp_path / "m.pt", "wb") as fh:
@@ -170,6 +175,12 @@ def test_loading_a_model_never_runs_code_from_it(tmp_path):
         PPOPolicy(str(tmp_path / "z.zip"))
     with pytest.raises(SystemExit, match="trust-pickle"):
         main(["eval", "--policy", f"ppo:{tmp_path / 'z.zip'}", "--out", str(tmp_path / "ev")])
+    # A flat model that learned its keys in another order than the environment flattens them.
+    (tmp_path / "old.json").write_text(json.dumps({**settings, "env_kwargs": {
+        **settings["env_kwargs"], "observation_keys": ["pose_estimate", "odometry"]}}))
+    (tmp_path / "old.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match="retrain"):
+        PPOPolicy(str(tmp_path / "old.pt"))
 
 
 def test_exploration_speed_is_measured_against_the_frontier_explorer_on_the_same_episode():

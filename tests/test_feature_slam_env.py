@@ -65,9 +65,8 @@ def test_relocates_after_a_kidnap_onto_the_mapped_corridor():
     # further along the mapped corridor, so the plan goes on through mapped space.
     class ToMappedCorridor(KidnapWrapper):
         def step(self, action):
-            if self._step == 1300:
+            if self.env.unwrapped.episode_steps == 1300:
                 self.env.unwrapped.teleport(12.5, 4.7, 0.0)
-            self._step += 1
             return self.env.step(action)
 
     infos = run(1700, wrapper=lambda e: ToMappedCorridor(e))

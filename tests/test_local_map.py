@@ -72,13 +72,15 @@ def test_oracle_pose_gives_an_exact_map_and_heading_points_up(make_env):
     free = _world_points(obs["local_map"], CHANNELS.index("free"), info["true_pose"], base.configs.env.local_map_resolution)
     clear = _distance_to_walls(free, np.asarray(base.world.walls, dtype=float)) > base.configs.world.wall_thickness / 2
     assert clear.mean() > 0.97
-    # Heading up: the nearest wall straight ahead (ranges[0]) is drawn in the column above the robot.
+    # Heading up: the wall straight ahead (ranges[0]) is drawn in the column above the robot.
+    # From the office start (facing east along the corridor), turn to face the corridor's north wall.
+    obs, _ = env.reset(seed=0, options={"pose": (6.0, 4.7, np.pi / 2)})
     size = obs["local_map"].shape[0]
-    ahead = obs["ranges"][0]
-    if ahead < 2.5:
-        row = int(size / 2 - ahead / base.configs.env.local_map_resolution)
-        column = obs["local_map"][max(row - 2, 0):row + 3, size // 2 - 2:size // 2 + 2, CHANNELS.index("obstacle")]
-        assert column.any()
+    ahead = float(obs["ranges"][0])
+    assert ahead < 2.5
+    row = int(size / 2 - ahead / base.configs.env.local_map_resolution)
+    column = obs["local_map"][max(row - 2, 0):row + 3, size // 2 - 2:size // 2 + 2, CHANNELS.index("obstacle")]
+    assert column.any()
 
 
 def test_dead_reckoning_map_drifts_with_the_estimate(make_env):

@@ -128,8 +128,10 @@ def test_settings_the_task_sets_or_a_model_fixes_are_not_accepted_in_config(tmp_
     if not os.path.isfile(BASELINE_MODEL):
         pytest.skip("no shipped model")
     with pytest.raises(SystemExit, match="trained with observation_keys"):
-        main(["eval", "--policy", f"ppo:{BASELINE_MODEL}", "--config", "observation_keys=[odometry]",
+        main(["eval", "--policy", f"ppo:{BASELINE_MODEL}", "--config", 'observation_keys=["odometry","ranges"]',
               "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="observation space"):  # a setting the model's JSON does not name
+        main(["eval", "--policy", f"ppo:{BASELINE_MODEL}", "--config", "local_map_size=32", "--out", str(tmp_path)])
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -152,6 +154,7 @@ def test_workers_are_capped_at_cpus_and_tasks(tmp_path, capsys):
     assert "1000 workers asked" in capsys.readouterr().err
 
 
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="a pool needs two CPUs (workers are capped at the CPUs)")
 def test_pool_workers_die_with_their_parent(tmp_path):
     """SIGKILL to the process that runs the pool: its workers must not live on."""
     script = tmp_path / "parent.py"

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from slam_gym import metrics
+from slam_gym import validation as check
 from slam_gym.config import RANGES_STRIDE, Configs, make_configs
 from slam_gym.envs.coverage import CoverageMap
 from slam_gym.envs.local_map import RAY_STRIDE, LocalMap
@@ -173,16 +174,14 @@ class ScoutSLAMEnv(gym.Env):
       observation holds that scan), wall contacts correct the odometry's mean, the filter uses
       first-estimate Jacobians, ambiguous observations become candidates and duplicate features
       are merged; ``info`` gained ``slam_lost`` and ``n_duplicate_features`` and the environment
-      ``slam_input``, ``slam_seed``, ``slam_start``. The opt-in ``local_map`` observation, the
-      ``local_map_size`` and ``local_map_resolution`` keywords and ``info["coverage_m2"]`` and
-      ``info["path_length"]`` were added; the default observation and every estimate are unchanged.
-      For Gymnasium's and Stable-Baselines3's conventions: ``features_mask`` is a 0/1 ``Box``
-      (int8) instead of ``MultiBinary`` (same values), a Dict observation comes in its space's
-      sorted key order and the flat one in that order too, the flat default leaves the image out,
-      ``metadata["render_fps"]`` is ``1 / dt``, and ``reset`` options other than ``pose`` are a
-      ``ValueError``. The appearance SLAM re-solves a window of recent nodes past 400 nodes (about
-      4,800 steps) and the whole graph at every 25% of growth, so its estimates in long episodes
-      differ slightly from whole solves at every revisit.
+      ``slam_input``, ``slam_seed``, ``slam_start``. Later additions within v0, which leave the
+      feature SLAM's estimates as they are (details in ``CHANGELOG.md``): the opt-in
+      ``local_map`` observation with ``local_map_size`` and ``local_map_resolution``;
+      ``info["coverage_m2"]`` and ``info["path_length"]``; ``features_mask`` as a 0/1 int8
+      ``Box`` (same values) for SB3's wrappers; Dict and flat observations in the space's sorted
+      key order, and a flat default without the image; ``metadata["render_fps"]`` = ``1 / dt``;
+      ``reset`` options checked; and, past 400 nodes (about 4,800 steps), appearance estimates
+      from windowed re-solves (within 0.25 m of whole solves in the test with a 40-node window).
 
     ## References
 
@@ -217,6 +216,7 @@ class ScoutSLAMEnv(gym.Env):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        pose_option = _checked_options(options)  # before any state changes
         super().reset(seed=seed)
         cfg = self.configs
         streams = self.np_random.integers(0, 2**63 - 1, size=4)
@@ -225,7 +225,6 @@ class ScoutSLAMEnv(gym.Env):
         if self._world is None or not cfg.world.fixed:
             self._build_world(int(streams[3] % (2**31)))
         start = self._world.start
-        pose_option = _checked_options(options)
         if pose_option is not None:
             start = self._checked_pose(*pose_option)
         self._robot.set_pose(*start)
@@ -397,7 +396,7 @@ class ScoutSLAMEnv(gym.Env):
         if value is not None and value.kwargs:
             import dataclasses
 
-            value = dataclasses.replace(value, kwargs=_json_native(value.kwargs))
+            value = dataclasses.replace(value, kwargs=check.json_native(value.kwargs))
         self._spec = value
 
     _spec = None
@@ -510,12 +509,3 @@ def _checked_options(options):
     if isinstance(pose, (str, bytes)) or not hasattr(pose, "__len__") or len(pose) != 3:
         raise ValueError(f"reset option pose must be three numbers (x, y, theta), got {pose!r}")
     return tuple(pose)
-
-
-def _json_native(value):
-    """``value`` with tuples as lists (recursively), as JSON gives it back."""
-    if isinstance(value, (tuple, list)):
-        return [_json_native(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _json_native(v) for k, v in value.items()}
-    return value

@@ -74,11 +74,11 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
     fixed: list[tuple[int, int]] = []
     with open(path, "rb") as f:
         for lineno, raw in enumerate(f, start=1):
+            skipped = 3 if lineno == 1 and raw.startswith(b"\xef\xbb\xbf") else 0  # a byte-order mark is not a tag
             try:
-                # utf-8-sig on the first line: a byte-order mark some editors write is not a tag.
-                line = raw.decode("utf-8-sig" if lineno == 1 else "utf-8")
+                line = raw[skipped:].decode("utf-8")
             except UnicodeDecodeError as err:
-                raise ValueError(f"{path}:{lineno}: not UTF-8 text (byte {err.start + 1} of the line)") from None
+                raise ValueError(f"{path}:{lineno}: not UTF-8 text (byte {skipped + err.start + 1} of the line)") from None
             tokens = line.split()
             if not tokens or tokens[0].startswith("#"):
                 continue
