@@ -63,6 +63,9 @@ SECTIONS = {
                    [[sys.executable, "{root}/benchmarks/cml_stress.py", "--seeds", "3", "--steps", "2000",
                      "--variant", 'delayed={"candidates":{"new_sightings":2}}',
                      "--variant", 'thin_evidence={"kidnap":{"evidence_threshold":9}}']], [], {}),
+    "frequent_kidnaps": ("Frequent kidnaps to random places, with and without a memory cap",
+                         [[sys.executable, "{root}/benchmarks/frequent_kidnaps.py", "--steps", "20000", "--rate", "0.002",
+                           "--limits", "none,40"]], [], {}),
     "odometry_consistency": ("Consistency of dead reckoning",
                              [[sys.executable, "{root}/benchmarks/odometry_consistency.py"]], [], {}),
     "posegraph_vs_gtsam": ("Batch pose-graph optimisation against GTSAM",
@@ -236,7 +239,7 @@ def _policies(folder):
 RENDERERS = {"demo": _demo, "relocation": _relocation, "memory": _memory, "noise_sweep": _noise_sweep,
              "policies": _policies, "env_throughput": _stdout, "ekf_step_cost": _stdout, "cml_stress": _markdown,
              "odometry_consistency": _stdout, "posegraph_vs_gtsam": _stdout, "place_recognition_query": _stdout,
-             "appearance_long_episode": _stdout, "eval_throughput": _stdout}
+             "appearance_long_episode": _stdout, "eval_throughput": _stdout, "frequent_kidnaps": _stdout}
 
 
 def main() -> None:

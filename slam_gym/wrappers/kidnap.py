@@ -27,6 +27,13 @@ class KidnapWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Poses are drawn from the environment's own ``np_random``, so ``reset(seed=...)`` fixes them.
     Steps are counted by the environment itself (``episode_steps``), so a reset through
     ``env.unwrapped`` restarts the schedule too.
+
+    What to expect: the feature SLAM relocates reliably after a kidnap onto its mapped route
+    (Table 1 of ``docs/results.md``). Frequent kidnaps to random places (``rate=0.002`` with the
+    random walk) are another regime: a kidnap not relocated before the next leaves features
+    mapped in a wrong frame, so most of the episode is spent lost, and more so with a small
+    ``memory_limit``; ``python benchmarks/frequent_kidnaps.py`` measures it (the "Frequent
+    kidnaps" section of ``docs/results.md``).
     """
 
     def __init__(self, env: gym.Env, at_steps=(), rate: float | None = None, min_distance: float = 1.0):
