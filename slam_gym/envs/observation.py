@@ -2,12 +2,13 @@
 
 Keys (``EnvConfig.observation_keys``): ``image`` (ring camera), ``odometry`` (this step's encoder
 increment), ``pose_estimate`` and ``pose_uncertainty`` (the SLAM's pose and the square roots of its
-covariance diagonal), ``features`` / ``features_mask`` (the padded scan), and the opt-in ``ranges`` (ring-camera depth
-every ``RANGES_STRIDE``-th column) and ``local_map`` (``slam_gym.envs.local_map``). Every value is
-clipped into its space, so an observation is always inside ``observation_space``. A Dict observation holds its keys in the
-space's order (``spaces.Dict`` sorts them). The flat form concatenates the values in that order as
-float32, as Gymnasium's ``FlattenObservation`` does, except that the uint8 image and local map are
-scaled to [0, 1].
+covariance diagonal), ``features`` / ``features_mask`` (the padded scan), and the opt-in
+``ranges`` (ring-camera depth every ``RANGES_STRIDE``-th column) and ``local_map``
+(``slam_gym.envs.local_map``). Every value is clipped into its space, so an observation is always
+inside ``observation_space``. A Dict observation holds its keys in the space's order
+(``spaces.Dict`` sorts them). The flat form concatenates the values in that order as float32, as
+Gymnasium's ``FlattenObservation`` does, except that the uint8 image and local map are scaled to
+[0, 1].
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ class ObservationBuilder:
         obs = {key: values[key] for key in self.keys}
         if not self.flatten:
             return obs
-        parts = [(obs[key].astype(np.float32) / 255.0).ravel() if key in _PIXEL_KEYS else obs[key].astype(np.float32).ravel()
+        parts = [(obs[key].astype(np.float32) / 255.0 if key in _PIXEL_KEYS else obs[key].astype(np.float32)).ravel()
                  for key in self.keys]
         return np.concatenate(parts)
 

@@ -159,7 +159,8 @@ class ScoutSLAMEnv(gym.Env):
 
     ``teleport(x, y, theta)``, ``sample_free_pose(rng)``, ``estimated_map()``, ``episode_steps``,
     ``world``, ``camera``, ``true_pose``, ``slam``, ``trace``, ``coverage``, ``local_map`` (None
-    unless it is an observation key), ``configs``; ``slam_input`` (``slam_gym.slam_trace.SLAMInput``: what the SLAM was given this step, with the truth beside
+    unless it is an observation key), ``configs``; ``slam_input``
+    (``slam_gym.slam_trace.SLAMInput``: what the SLAM was given this step, with the truth beside
     it), ``slam_start`` and ``slam_seed`` (the SLAM's start pose and random seed this episode),
     which ``slam_gym.wrappers.RecordSLAMTrace`` writes to a trace file for ``slam-gym replay``.
 
