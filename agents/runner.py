@@ -59,19 +59,20 @@ def run_tasks(
     if backend not in ("local", "ray"):
         raise ValueError(f"backend={backend!r}; choose 'local' or 'ray'")
     with _exclusive(stream):
-        return _run_locked(_unique(tasks, key_fields), stream, key_fields, workers, label, backend, address,
-                           required, rows_per_task)
+        unique = _first_per_key(tasks, lambda task: task_key(task[0], key_fields), 1)
+        return _run_locked(unique, stream, key_fields, workers, label, backend, address, required, rows_per_task)
 
 
-def _unique(tasks, key_fields):
-    """The tasks, each key once (the first)."""
-    seen, out = set(), []
-    for task in tasks:
-        k = task_key(task[0], key_fields)
-        if k not in seen:
-            seen.add(k)
-            out.append(task)
-    return out
+def _first_per_key(items, key, limit: int) -> list:
+    """``items`` in order, keeping at most the first ``limit`` of each ``key(item)``."""
+    counts: dict = {}
+    kept = []
+    for item in items:
+        k = key(item)
+        counts[k] = counts.get(k, 0) + 1
+        if counts[k] <= limit:
+            kept.append(item)
+    return kept
 
 
 @contextlib.contextmanager
@@ -104,14 +105,7 @@ def _exclusive(stream: str):
 def _run_locked(tasks, stream, key_fields, workers, label, backend, address, required, rows_per_task):
     rows = read_jsonl(stream, required)
     if rows_per_task is not None:
-        counts: dict = {}
-        kept = []
-        for r in rows:
-            k = task_key(r, key_fields)
-            counts[k] = counts.get(k, 0) + 1
-            if counts[k] <= rows_per_task:
-                kept.append(r)
-        rows = kept
+        rows = _first_per_key(rows, lambda row: task_key(row, key_fields), rows_per_task)
     done = {task_key(r, key_fields) for r in rows}
     wanted = {task_key(key, key_fields) for key, _, _ in tasks}
     todo = [(key, fn, kw) for key, fn, kw in tasks if task_key(key, key_fields) not in done]

@@ -50,8 +50,10 @@ def test_readme_introduces_and_links_but_holds_no_results():
     assert "+-" not in text  # result tables (mean +- SD) live in docs/results.md
 
 
+# Phrases of development history, written with a character class each so that this pattern is
+# not itself such a phrase.
 NARRATIVE = re.compile(
-    r"last session|this session|last time|before these changes|my (diagnostic|battery|script|A/B)|"
+    r"l[a]st session|th[i]s session|l[a]st time|b[e]fore these changes|my (diagnostic|battery|script|A/B)|"
     r"\(was[:\s]|used to (be|stay)|at the start of this|no such document|SPEC \d", re.IGNORECASE)
 
 
