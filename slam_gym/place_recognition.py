@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from slam_gym import validation as check
+from slam_gym.growing_rows import GrowingRows
 
 __all__ = ["PlaceRecognizerConfig", "PlaceRecognizer", "Match"]
 
@@ -146,9 +147,9 @@ class PlaceRecognizer:
         self._grey: list[np.ndarray] = []  # circularly padded grey images
         self._corners: list[np.ndarray] = []  # (n, 1, 2) float32 in padded coordinates
         self._profile_fft: list[np.ndarray] = []  # (bands * 3, W) complex
-        self._desc = np.zeros((0, 0), np.float32)
-        self._pos = np.zeros((0, 2))
-        self._cov = np.zeros((0, 2, 2))
+        self._desc: GrowingRows | None = None  # (n, descriptor size) float32, made by the first place
+        self._pos = GrowingRows((2,))
+        self._cov = GrowingRows((2, 2))
         self._poses: list[np.ndarray] = []
         self._n = 0
         self._pad = 0
@@ -184,20 +185,13 @@ class PlaceRecognizer:
         return self._n - 1
 
     def _append_row(self, desc: np.ndarray, pose, covariance) -> None:
-        n = self._n
-        if n == self._desc.shape[0]:  # amortised growth of the vectorised arrays
-            cap = max(16, 2 * n)
-            for name, shape in (("_desc", (cap, desc.size)), ("_pos", (cap, 2)), ("_cov", (cap, 2, 2))):
-                old = getattr(self, name)
-                new = np.zeros(shape, old.dtype if old.size else (np.float32 if name == "_desc" else float))
-                if n:
-                    new[:n] = old[:n]
-                setattr(self, name, new)
-        self._desc[n] = desc
+        if self._desc is None:
+            self._desc = GrowingRows((desc.size,), np.float32)
+        self._desc.append(desc)
         pose = np.asarray(pose, dtype=float).ravel()
         self._poses.append(pose.copy())
-        self._pos[n] = pose[:2]
-        self._cov[n] = _position_cov(covariance)
+        self._pos.append(pose[:2])
+        self._cov.append(_position_cov(covariance))
 
     def image(self, node: int) -> np.ndarray:
         """The stored grey image of ``node`` (unpadded)."""
@@ -219,27 +213,28 @@ class PlaceRecognizer:
         if n <= 0:
             return None
         grey, profile_fft, desc = self._prepare(image)
-        d2 = np.sum((self._desc[:n] - desc[None, :]) ** 2, axis=1)
         m2 = self._gate(pose, covariance, n)
-        ok = m2 <= cfg.gate_chi2
+        idx = np.flatnonzero(m2 <= cfg.gate_chi2)  # the cheap 2-D gate first: descriptors of the gated only
+        d2 = np.sum((self._desc.view[idx] - desc[None, :]) ** 2, axis=1)
         if np.isfinite(cfg.max_descriptor_distance):
-            ok &= d2 <= cfg.max_descriptor_distance**2
-        idx = np.flatnonzero(ok)
+            keep = d2 <= cfg.max_descriptor_distance**2
+            idx, d2 = idx[keep], d2[keep]
         if idx.size == 0:
             return None
         if idx.size > cfg.n_candidates:
-            idx = idx[np.argpartition(d2[idx], cfg.n_candidates - 1)[: cfg.n_candidates]]
-        idx = idx[np.argsort(d2[idx], kind="stable")]
+            nearest = np.argpartition(d2, cfg.n_candidates - 1)[: cfg.n_candidates]
+            idx, d2 = idx[nearest], d2[nearest]
+        order = np.argsort(d2, kind="stable")
         best: Match | None = None
         w = self._shape[1]
-        for node in idx:
+        for node, dist2 in zip(idx[order], d2[order]):
             node = int(node)
             degree, shift, n_feat = self._klt_test(node, grey, profile_fft)
             self.last_degrees.append((node, degree, shift))
             if best is None or degree > best.degree:
                 best = Match(
                     node, degree, shift, float(-2 * np.pi * shift / w), n_feat,
-                    float(np.sqrt(d2[node])), float(m2[node]),
+                    float(np.sqrt(dist2)), float(m2[node]),
                 )
         if best is None or best.degree < cfg.min_tracked:
             return None
@@ -257,8 +252,8 @@ class PlaceRecognizer:
         if pose is None or not np.isfinite(self.config.gate_chi2):
             return np.zeros(n)
         p = np.asarray(pose, dtype=float).ravel()[:2]
-        s = self._cov[:n] + _position_cov(covariance)[None]
-        dx = self._pos[:n] - p[None]
+        s = self._cov.view[:n] + _position_cov(covariance)[None]
+        dx = self._pos.view[:n] - p[None]
         unknown = ~np.isfinite(s).all(axis=(1, 2))
         s = np.where(unknown[:, None, None], np.eye(2), s)
         a, b, c, d = s[:, 0, 0], s[:, 0, 1], s[:, 1, 0], s[:, 1, 1]

@@ -59,7 +59,7 @@ def test_estimate_beats_dead_reckoning_on_the_revisited_places(loop_run):
     est = env._adapter
     slam = env.slam
     nodes = slam.landmark_nodes
-    truth = np.array(est._node_truth)[nodes]
+    truth = est._node_truth.view[nodes]
     i, j, z, _ = (np.array(v) for v in zip(*slam.odometry_edges))
     dead_reckoning = chained_poses(slam.n_nodes, i, j, z, slam.node_poses[0])[nodes, :2]
     dr_error = np.sqrt(np.mean(np.sum((dead_reckoning - truth) ** 2, axis=1)))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agents.policies import RandomWalk
-from slam_gym.envs.local_map import CHANNELS, MAX_CELLS, LocalMap
+from slam_gym.envs.local_map import CHANNELS, COARSENING, MAX_CELLS, LocalMap
 
 KEYS = ("local_map", "pose_estimate", "ranges")
 
@@ -144,10 +144,51 @@ def test_memory_grows_with_the_estimate_and_stays_bounded():
     assert not lm.observation((1e7, 1e7, 0.0), np.zeros((0, 2))).any()
 
 
+def _block_or(grid: np.ndarray, step: int) -> np.ndarray:
+    n = grid.shape[0] // step
+    return np.bitwise_or.reduce(np.bitwise_or.reduce(grid.reshape(n, step, n, step), axis=3), axis=1)
+
+
+def test_coarse_memories_are_the_fine_one_in_blocks_through_growth():
+    angles = np.linspace(0, 2 * np.pi, 128, endpoint=False)
+    lm = LocalMap(32, 0.15, 3.0, angles, scales=3)
+    lm.reset((0.3, -0.2))
+    rng = np.random.default_rng(0)
+    for pose in [(0.3, -0.2, 0.0), (12.0, 5.0, 1.0), (-40.0, 30.0, 2.0), (90.0, -70.0, -1.0)]:
+        lm.integrate(pose, rng.uniform(0.2, 4.0, 128))  # each far pose doubles the memories
+        for k, grid in enumerate(lm.coarse, start=1):
+            assert np.array_equal(grid, _block_or(lm.memory, COARSENING ** k)), (pose, k)
+    assert lm.memory.shape[0] >= 1024
+
+
+def test_coarse_scales_reach_farther_and_stay_on_the_walls(make_env):
+    fine_env = make_env(observation_keys=KEYS, slam=None)
+    env = make_env(observation_keys=KEYS, slam=None, local_map_scales=2)
+    assert env.observation_space["local_map"].shape == (64, 64, 2 * len(CHANNELS))
+    fine, _ = _drive(fine_env, 400)
+    obs, info = _drive(env, 400)
+    assert env.observation_space.contains(obs)
+    assert np.array_equal(obs["local_map"][..., :len(CHANNELS)], fine["local_map"])  # scale 0 as with one scale
+    coarse = obs["local_map"][..., len(CHANNELS):]
+    resolution = env.unwrapped.configs.env.local_map_resolution * COARSENING
+    walls = np.asarray(env.unwrapped.world.walls, dtype=float)
+    obstacles = _world_points(coarse, CHANNELS.index("obstacle"), info["true_pose"], resolution)
+    # A crop cell's centre is at most half a diagonal from the memory cell it samples, whose ray
+    # end is at most half a diagonal from that cell's centre.
+    near = _distance_to_walls(obstacles, walls) <= env.unwrapped.configs.world.wall_thickness / 2 + np.sqrt(2) * resolution
+    assert len(obstacles) and near.mean() > 0.99
+    free = _world_points(coarse, CHANNELS.index("free"), info["true_pose"], resolution)
+    reach = np.abs(free - info["true_pose"][:2]).max(axis=1)
+    assert (reach > 64 / 2 * 0.15 * np.sqrt(2)).sum() > 5  # free floor the fine crop cannot show
+
+
 @pytest.mark.parametrize("kwargs, name", [({"local_map_size": 63}, "local_map_size"),
                                           ({"local_map_size": 4}, "local_map_size"),
                                           ({"local_map_resolution": 0.0}, "local_map_resolution"),
-                                          ({"local_map_size": True}, "local_map_size")])
+                                          ({"local_map_size": True}, "local_map_size"),
+                                          ({"local_map_scales": 0}, "local_map_scales"),
+                                          ({"local_map_scales": 4}, "local_map_scales"),
+                                          ({"local_map_scales": 1.5}, "local_map_scales")])
 def test_bad_local_map_settings_are_named(kwargs, name):
     with pytest.raises(ValueError, match=name):
         gym.make("ScoutSLAM-v0", observation_keys=KEYS, **kwargs)

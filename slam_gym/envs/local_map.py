@@ -11,12 +11,19 @@ one is built only from the robot's knowledge, never from the ground truth:
 - the observation crops that memory around the estimated pose, rotated so that the estimated
   heading points up, and adds the SLAM's mapped features (its estimated positions) in that frame.
 
+With ``scales`` above 1 the observation stacks coarser views of the same memory: scale ``k``
+has cells ``COARSENING**k`` times larger (a cell is free, obstacle, track or feature if any of the
+finer cells it covers is), so the same ``size`` cells reach ``COARSENING**k`` times farther. Active
+Neural SLAM's policy reads a local and a global map for the same reason: a frontier beyond the
+fine crop is invisible to a policy that sees only the fine crop, and it circles.
+
 So under ``slam="odometry"`` the map drifts with the dead-reckoned estimate (old walls are drawn
 where the robot believed it was), under ``slam=None`` (oracle pose) it is exact up to the cells,
 and after a relocation the memory stays where it was drawn. The memory grid grows (doubling) to
 hold whatever the estimate reaches, so its cost does not depend on the building's size.
 
-Layout: ``(size, size, 4)`` uint8, values 0 or 255, channels ``CHANNELS``. Row 0 is the far
+Layout: ``(size, size, 4 * scales)`` uint8, values 0 or 255; channels ``4k .. 4k + 3`` are scale
+``k``'s ``CHANNELS``. Row 0 is the far
 ahead edge, the last column the robot's right; the robot stands at the centre (between cells
 ``size/2 - 1`` and ``size/2``), ``resolution`` metres per cell.
 """
@@ -29,6 +36,8 @@ CHANNELS = ("free", "obstacle", "track", "features")
 RAY_STRIDE = 2  # every 2nd ring-camera column: 128 rays, about one cell apart at 3 m
 _INITIAL_CELLS = 128  # the memory's first side length; it doubles when the estimate leaves it
 MAX_CELLS = 8192  # the memory's largest side (1.2 km at 0.15 m); what falls beyond is not drawn
+COARSENING = 4  # each coarser scale's cells are this many finer cells a side
+MAX_SCALES = 3  # coarse grids stay aligned on doubling while COARSENING ** (MAX_SCALES - 1) divides _INITIAL_CELLS // 2
 
 
 _FREE, _OBSTACLE, _TRACK = np.uint8(1), np.uint8(2), np.uint8(4)  # bits of a memory cell
@@ -45,10 +54,15 @@ class LocalMap:
     resolution : metres per cell.
     sensor_range : how far along a ray cells are marked (the feature sensor's range, like coverage).
     ray_angles : (R,) the rays' directions relative to the heading (radians).
+    scales : how many views, each ``COARSENING`` times coarser than the last (1 to ``MAX_SCALES``).
     """
 
-    def __init__(self, size: int, resolution: float, sensor_range: float, ray_angles: np.ndarray):
+    def __init__(self, size: int, resolution: float, sensor_range: float, ray_angles: np.ndarray,
+                 scales: int = 1):
+        if not 1 <= int(scales) <= MAX_SCALES:
+            raise ValueError(f"scales={scales!r} must be an integer from 1 to {MAX_SCALES}")
         self.size, self.resolution, self.sensor_range = int(size), float(resolution), float(sensor_range)
+        self.scales = int(scales)
         angles = np.asarray(ray_angles, dtype=float)
         self._ray_cos, self._ray_sin = np.cos(angles), np.sin(angles)
         # Samples one cell apart along a ray (in cells): a cell a diagonal ray steps over is
@@ -62,11 +76,19 @@ class LocalMap:
         self._reach = max((self.size / 2 + 1) * np.sqrt(2.0) * self.resolution, self.sensor_range + self.resolution)
         self._corners = np.array([0, self.size - 1, self.size * (self.size - 1), self.size * self.size - 1])
         self.memory = None
+        self.coarse: list[np.ndarray] = []
+
+    @property
+    def channels(self) -> int:
+        """The observation's channel count, ``4 * scales``."""
+        return len(CHANNELS) * self.scales
 
     def reset(self, position) -> None:
         """Clear the memory, centring a new grid on ``position`` (the start estimate)."""
         n = _INITIAL_CELLS
         self.memory = np.zeros((n, n), dtype=np.uint8)  # bits _FREE | _OBSTACLE | _TRACK; [row = y, col = x]
+        # Scale k's memory: one cell per COARSENING**k fine cells a side, sharing the fine origin.
+        self.coarse = [np.zeros((n // COARSENING ** k,) * 2, dtype=np.uint8) for k in range(1, self.scales)]
         self.origin = np.asarray(position, dtype=float)[:2] - 0.5 * n * self.resolution
 
     def integrate(self, pose, distances: np.ndarray) -> None:
@@ -88,48 +110,61 @@ class LocalMap:
         rows = row0 + self._along[None, :] * sin[:, None]
         end_cols = col0 + distances[hit] * inv * cos[hit]
         end_rows = row0 + distances[hit] * inv * sin[hit]
-        flat = self.memory.reshape(-1)
-        if fits:
-            flat[rows[inside].astype(np.intp) * n + cols[inside].astype(np.intp)] |= _FREE
-            flat[end_rows.astype(np.intp) * n + end_cols.astype(np.intp)] |= _OBSTACLE
-            flat[int(row0) * n + int(col0)] |= _TRACK
-        else:  # the memory is full: draw only what falls inside its border
-            for rs, cs, bit in ((rows[inside], cols[inside], _FREE), (end_rows, end_cols, _OBSTACLE),
-                                (np.array([row0]), np.array([col0]), _TRACK)):
+        for rs, cs, bit in ((rows[inside], cols[inside], _FREE), (end_rows, end_cols, _OBSTACLE),
+                            (np.array([row0]), np.array([col0]), _TRACK)):
+            if not fits:  # the memory is full: draw only what falls inside its border
                 keep = (rs >= 1) & (rs < n - 1) & (cs >= 1) & (cs < n - 1)
-                flat[rs[keep].astype(np.intp) * n + cs[keep].astype(np.intp)] |= bit
+                rs, cs = rs[keep], cs[keep]
+            self._mark(rs.astype(np.intp), cs.astype(np.intp), bit)
+
+    def _mark(self, rows: np.ndarray, cols: np.ndarray, bit: np.uint8) -> None:
+        """Set ``bit`` in the fine memory's cells (``rows``, ``cols``) and in the coarse cells
+        holding them."""
+        n = self.memory.shape[0]
+        self.memory.reshape(-1)[rows * n + cols] |= bit
+        for k, grid in enumerate(self.coarse, start=1):
+            step = COARSENING ** k
+            grid.reshape(-1)[(rows // step) * grid.shape[0] + cols // step] |= bit
 
     def observation(self, pose, features: np.ndarray) -> np.ndarray:
-        """The ``(size, size, 4)`` uint8 crop around the estimated ``pose``, heading up, with the
-        estimated ``features`` (n, 2), map frame."""
+        """The ``(size, size, 4 * scales)`` uint8 crops around the estimated ``pose``, heading up,
+        with the estimated ``features`` (n, 2), map frame."""
+        views = [self._crop(self.memory, self.resolution, pose, features)]
+        for k, grid in enumerate(self.coarse, start=1):
+            views.append(self._crop(grid, self.resolution * COARSENING ** k, pose, features))
+        return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
+
+    def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray) -> np.ndarray:
+        """One scale's ``(size, size, 4)`` crop of ``memory`` (cells of ``resolution``, sharing
+        ``origin``)."""
         x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
         c, s = np.cos(theta), np.sin(theta)
-        n = self.memory.shape[0]
-        col0 = (x - self.origin[0]) / self.resolution
-        row0 = (y - self.origin[1]) / self.resolution
+        n = memory.shape[0]
+        col0 = (x - self.origin[0]) / resolution
+        row0 = (y - self.origin[1]) / resolution
         cols = col0 + c * self._forward - s * self._left
         rows = row0 + s * self._forward + c * self._left
-        if self._holds(rows[self._corners], cols[self._corners]):  # always, unless the memory is full
-            codes = self.memory.ravel()[rows.astype(np.intp) * n + cols.astype(np.intp)]
-        else:
+        if self._holds(n, rows[self._corners], cols[self._corners]):  # the fine crop, unless the memory is full
+            codes = memory.ravel()[rows.astype(np.intp) * n + cols.astype(np.intp)]
+        else:  # a coarse crop reaches beyond what the memory has grown to: unknown there
             keep = (rows >= 0) & (rows < n) & (cols >= 0) & (cols < n)
             codes = np.zeros(len(rows), np.uint8)
-            codes[keep] = self.memory[rows[keep].astype(np.intp), cols[keep].astype(np.intp)]
+            codes[keep] = memory[rows[keep].astype(np.intp), cols[keep].astype(np.intp)]
         out = np.take(_CHANNELS_OF, codes, axis=0)  # (S*S, 4)
         if len(features):
             dx, dy = features[:, 0] - x, features[:, 1] - y
             forward, left = c * dx + s * dy, -s * dx + c * dy
             half = self.size / 2
-            r = np.floor(half - forward / self.resolution).astype(np.intp)
-            k = np.floor(half - left / self.resolution).astype(np.intp)
+            r = np.floor(half - forward / resolution).astype(np.intp)
+            k = np.floor(half - left / resolution).astype(np.intp)
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
         return out.reshape(self.size, self.size, 4)
 
-    def _holds(self, rows: np.ndarray, cols: np.ndarray) -> bool:
+    @staticmethod
+    def _holds(n: int, rows: np.ndarray, cols: np.ndarray) -> bool:
         """Whether the crop's corner cells (``rows``, ``cols``: the extremes of a rotated square)
-        fall inside the memory."""
-        n = self.memory.shape[0]
+        fall inside a memory of ``n`` cells a side."""
         return bool(rows.min() >= 0 and cols.min() >= 0 and rows.max() < n and cols.max() < n)
 
     def _fit(self, x_lo: float, y_lo: float, x_hi: float, y_hi: float) -> bool:
@@ -144,8 +179,16 @@ class LocalMap:
                 return True
             if n >= MAX_CELLS:
                 return False
-            grown = np.zeros((2 * n, 2 * n), dtype=np.uint8)
-            grown[n // 2:n // 2 + n, n // 2:n // 2 + n] = self.memory
-            self.memory = grown
+            self.memory = _grown(self.memory)
+            self.coarse = [_grown(grid) for grid in self.coarse]
             self.origin = self.origin - 0.5 * n * self.resolution
             n *= 2
+
+
+def _grown(grid: np.ndarray) -> np.ndarray:
+    """``grid`` centred in one twice its side (the memory's doubling; a coarse grid's offset is
+    its fine one's divided by its coarsening, which ``_INITIAL_CELLS`` keeps whole)."""
+    n = grid.shape[0]
+    grown = np.zeros((2 * n, 2 * n), dtype=np.uint8)
+    grown[n // 2:n // 2 + n, n // 2:n // 2 + n] = grid
+    return grown

@@ -72,10 +72,11 @@ class ScoutSLAMEnv(gym.Env):
     | features | Box((4 K,), float32) | K padded scan rows [range, bearing, bar angle, bar length] |
     | features_mask | Box(0, 1, (K,), int8) | which rows are real detections |
     | ranges (opt-in) | Box(0, 40, (W / 4,), float32) | ring-camera depth every 4th column, from column 0 |
-    | local_map (opt-in) | Box(0, 255, (M, M, 4), uint8) | egocentric heading-up map: free, obstacle, track, features |
+    | local_map (opt-in) | Box(0, 255, (M, M, 4 L), uint8) | egocentric heading-up map: free, obstacle, track, features |
 
-    ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m) is drawn
-    only from what the robot knows: its ring readings laid out from the SLAM's pose *estimate*,
+    ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m; L is
+    ``local_map_scales``, 1: more stack views 4 and 16 times coarser) is drawn only from what the
+    robot knows: its ring readings laid out from the SLAM's pose *estimate*,
     the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
     the estimate and is exact with ``slam=None``.
 
@@ -124,7 +125,7 @@ class ScoutSLAMEnv(gym.Env):
       ``slam_gym.config``);
     - environment (``EnvConfig``): ``observation_keys``, ``flatten_observation``,
       ``reward_exploration``, ``reward_collision``, ``reward_map_error``, ``max_episode_steps``,
-      ``local_map_size``, ``local_map_resolution``, ``render_mode`` (None, "rgb_array", "human"),
+      ``local_map_size``, ``local_map_resolution``, ``local_map_scales``, ``render_mode`` (None, "rgb_array", "human"),
       ``report_timing``.
 
     ## Reset Arguments
@@ -177,7 +178,8 @@ class ScoutSLAMEnv(gym.Env):
       are merged; ``info`` gained ``slam_lost`` and ``n_duplicate_features`` and the environment
       ``slam_input``, ``slam_seed``, ``slam_start``. Later additions within v0, which leave the
       feature SLAM's estimates as they are (details in ``CHANGELOG.md``): the opt-in
-      ``local_map`` observation with ``local_map_size`` and ``local_map_resolution``;
+      ``local_map`` observation with ``local_map_size``, ``local_map_resolution`` and
+      ``local_map_scales``;
       ``info["coverage_m2"]`` and ``info["path_length"]``; ``features_mask`` as a 0/1 int8
       ``Box`` (same values) for SB3's wrappers; Dict and flat observations in the space's sorted
       key order, and a flat default without the image; ``metadata["render_fps"]`` = ``1 / dt``;
@@ -249,6 +251,7 @@ class ScoutSLAMEnv(gym.Env):
         self._odometry = np.zeros(3)
         self.coverage.mark(self._robot.pose, cast)
         self._map_error = 0.0
+        self._view = None  # the map view the map error and duplicate count were computed on
         self._path_length = 0.0
         self._last_xy = (pose[0], pose[1])  # path_length counts travel, not teleports
         info = self._info(out, collided=False, kidnapped=False)
@@ -256,7 +259,7 @@ class ScoutSLAMEnv(gym.Env):
             self.render()
         if "local_map" in cfg.env.observation_keys:
             self.local_map = LocalMap(cfg.env.local_map_size, cfg.env.local_map_resolution, cfg.sensor.max_range,
-                                      self._camera.ray_angles(0.0)[::RAY_STRIDE])
+                                      self._camera.ray_angles(0.0)[::RAY_STRIDE], cfg.env.local_map_scales)
             self.local_map.reset(out.pose)
             self.local_map.integrate(out.pose, cast[1][::RAY_STRIDE])
         return self._observation(out, rows), info
@@ -464,8 +467,11 @@ class ScoutSLAMEnv(gym.Env):
     def _info(self, out, collided: bool, kidnapped: bool, truth=None) -> dict:
         truth = self._robot.pose if truth is None else truth  # pymunk's pose read is not free
         err = metrics.pose_error(out.pose, truth)
-        view = self._view = self.estimated_map()
-        self._map_error = metrics.map_rmse(view.positions, view.true_positions)
+        view = self.estimated_map()
+        if view is not self._view:  # an adapter that keeps its map between steps keeps its view
+            self._view = view
+            self._map_error = metrics.map_rmse(view.positions, view.true_positions)
+            self._duplicates = metrics.n_duplicates(view.true_ids)
         return {
             "map_error": self._map_error,
             "pose_error": float(math.hypot(err[0], err[1])),
@@ -476,7 +482,7 @@ class ScoutSLAMEnv(gym.Env):
             "kidnapped": bool(kidnapped),
             "relocalized": bool(out.relocalized),
             "slam_lost": bool(out.lost),
-            "n_duplicate_features": metrics.n_duplicates(view.true_ids),
+            "n_duplicate_features": self._duplicates,
             "nees": metrics.nees(err, out.covariance),
             "collision": bool(collided),
             "coverage": self.coverage.fraction,

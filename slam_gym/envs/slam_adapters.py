@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam_gym.ground_truth import FeatureTruth, MapView
+from slam_gym.growing_rows import GrowingRows
 from slam_gym.odometry import DeadReckoning
 
 
@@ -130,7 +131,8 @@ class AppearanceSLAMAdapter:
 
     def reset(self, pose, image, true_pose, rows, true_ids) -> SLAMOutput:
         report = self.slam.reset(pose, image)
-        self._node_truth = [np.asarray(true_pose, float)[:2].copy()]
+        self._node_truth = GrowingRows((2,))  # each node's true position, for the map error
+        self._node_truth.append(np.asarray(true_pose, float)[:2])
         self._view_version = None
         return SLAMOutput(report.pose, report.covariance)
 
@@ -138,10 +140,11 @@ class AppearanceSLAMAdapter:
         report = self.slam.step(motion.odometry, motion.covariance, image)
         false = 0
         if report.new_node is not None:
-            self._node_truth.append(np.asarray(true_pose, float)[:2].copy())
+            self._node_truth.append(np.asarray(true_pose, float)[:2])
         if report.revisit is not None:
             a, b = report.revisit
-            false = int(math.dist(self._node_truth[a], self._node_truth[b]) > self.FALSE_REVISIT_DISTANCE)
+            truth = self._node_truth.view
+            false = int(math.dist(truth[a], truth[b]) > self.FALSE_REVISIT_DISTANCE)
         return SLAMOutput(report.pose, report.covariance, n_false_associations=false)
 
     def map(self) -> MapView:
@@ -156,12 +159,11 @@ class AppearanceSLAMAdapter:
         nodes = self.slam.landmark_nodes
         if len(nodes) == 0:
             return MapView.empty()
-        poses = np.array(self.slam.node_poses)
-        revisits = np.array(self.slam.revisits, dtype=np.intp)
+        poses, revisits = self.slam.node_poses, self.slam.revisit_edges
         return MapView(
             poses[nodes, :2],
-            np.repeat(np.eye(2)[None] * self._place_var, len(nodes), axis=0),
-            np.array(self._node_truth)[nodes],
+            np.broadcast_to(np.eye(2) * self._place_var, (len(nodes), 2, 2)),
+            self._node_truth.view[nodes],
             np.stack([poses[revisits[:, 0], :2], poses[revisits[:, 1], :2]], axis=1),
             true_ids=nodes,  # each revisited place is its own landmark
         )

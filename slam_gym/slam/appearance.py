@@ -22,6 +22,10 @@ Arrays and images in, estimates out; no Gymnasium, no pymunk.
 The landmarks of this SLAM are the revisited places (sec. IV-A: "landmarks correspond to sensor
 readings taken at various positions along the path"): ``landmark_nodes`` lists every node that is
 an end of a revisit edge.
+
+What grows with the episode (node poses, revisits, which nodes are landmarks) is kept in
+``GrowingRows``, so that reading it whole (the map view every step, a window's edges) costs a
+view rather than a rebuild from lists.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from slam_gym import validation as check
+from slam_gym.growing_rows import GrowingRows
 from slam_gym.odometry import DeadReckoning, edge_information
 from slam_gym.place_recognition import PlaceRecognizer, PlaceRecognizerConfig
 from slam_gym.posegraph import PoseGraph, optimize
@@ -100,10 +105,12 @@ class AppearanceSLAM:
     def reset(self, pose0: np.ndarray, image: np.ndarray | None = None) -> AppearanceReport:
         """Start a new map at ``pose0``; ``image`` (the ring image there) becomes node 0."""
         self.recognizer = PlaceRecognizer(self.config.recognizer)
-        self.node_poses: list[np.ndarray] = []
+        self._poses = GrowingRows((3,))
         self.node_covariances: list[np.ndarray] = []
         self.odometry_edges: list[tuple[int, int, np.ndarray, np.ndarray]] = []
-        self.revisits: list[tuple[int, int]] = []
+        self.revisits: list[tuple[int, int]] = []  # (earlier node, new node), in the order found
+        self._revisit_rows = GrowingRows((2,), np.intp)  # the same, as an array
+        self._landmark = GrowingRows((), bool)  # whether each node is an end of a revisit edge
         self._revisit_new: list[int] = []  # the new node of each revisit (increasing), to find a window's
         self._full_at = 0  # nodes at the last whole solve
         self.solved_nodes = 0  # nodes the last solve moved (the cost of a step that solves)
@@ -117,14 +124,22 @@ class AppearanceSLAM:
 
     @property
     def n_nodes(self) -> int:
-        return len(self.node_poses)
+        return len(self._poses)
+
+    @property
+    def node_poses(self) -> np.ndarray:
+        """(n, 3) the nodes' pose estimates (a view: a later solve or node changes it)."""
+        return self._poses.view
+
+    @property
+    def revisit_edges(self) -> np.ndarray:
+        """(K, 2) ``revisits`` as an array (a view)."""
+        return self._revisit_rows.view
 
     @property
     def landmark_nodes(self) -> np.ndarray:
-        """Nodes at either end of a revisit edge: the revisited places."""
-        if not self.revisits:
-            return np.zeros(0, dtype=np.intp)
-        return np.unique(np.array(self.revisits, dtype=np.intp).ravel())
+        """Nodes at either end of a revisit edge: the revisited places (increasing)."""
+        return np.flatnonzero(self._landmark.view)
 
     def step(self, u: np.ndarray, q: np.ndarray, image: np.ndarray) -> AppearanceReport:
         """Fold in one odometry increment ``u`` (covariance ``q``); maybe add a node and revisit."""
@@ -137,7 +152,7 @@ class AppearanceSLAM:
         return report
 
     def _current(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.node_poses:
+        if not self.n_nodes:
             base, base_cov = self._pose0, np.zeros((3, 3))
         else:
             base, base_cov = self.node_poses[-1], self.node_covariances[-1]
@@ -152,7 +167,8 @@ class AppearanceSLAM:
             # The motion measurement y_i with covariance P_i (eq. 1), in the residual's frame.
             info = edge_information(self._since.pose, self._since.covariance)
             self.odometry_edges.append((node - 1, node, self._since.pose.copy(), info))
-        self.node_poses.append(pose)
+        self._poses.append(pose)
+        self._landmark.append(False)
         self.node_covariances.append(cov)
         self._since, self._travel = DeadReckoning(np.zeros(3)), 0.0
         match = self.recognizer.query(image, pose, cov, exclude_recent=self.config.exclude_recent_nodes)
@@ -160,6 +176,8 @@ class AppearanceSLAM:
         if match is None:
             return node, None
         self.revisits.append((int(match.node), node))
+        self._revisit_rows.append(self.revisits[-1])
+        self._landmark.view[[int(match.node), node]] = True
         self._revisit_new.append(node)
         self._solve()
         return node, (int(match.node), node)
@@ -167,15 +185,15 @@ class AppearanceSLAM:
     def graph(self) -> PoseGraph:
         """The current pose graph: odometry SE(2) edges and position-only revisit edges."""
         n = self.n_nodes
-        poses = np.array(self.node_poses) if n else np.zeros((0, 3))
+        poses = self.node_poses.copy()
         if self.odometry_edges:
             i, j, z, info = (np.array(v) for v in zip(*self.odometry_edges))
         else:
             i = j = np.zeros(0, np.int64)
             z, info = np.zeros((0, 3)), np.zeros((0, 3, 3))
         place_info = np.eye(2) / self.config.place_sigma**2
-        pi = np.array([a for a, _ in self.revisits], dtype=np.int64)
-        pj = np.array([b for _, b in self.revisits], dtype=np.int64)
+        pi = self.revisit_edges[:, 0].astype(np.int64)
+        pj = self.revisit_edges[:, 1].astype(np.int64)
         return PoseGraph(
             poses,
             i.astype(np.int64),
@@ -198,13 +216,13 @@ class AppearanceSLAM:
     def solve_full(self) -> None:
         """Re-solve the whole graph (what every revisit does below ``incremental_from`` nodes)."""
         result = optimize(self.graph(), method=self.config.estimator)
-        self.node_poses = [p.copy() for p in result.poses]
+        self.node_poses[:] = result.poses
         self._full_at = self.solved_nodes = self.n_nodes
 
     def _solve_window(self, first: int) -> None:
         """Re-solve nodes ``first`` .. last with the older ones held (module docstring)."""
         n = self.n_nodes
-        poses = np.array(self.node_poses[first:])
+        poses = self.node_poses[first:].copy()
         odometry = self.odometry_edges[len(self.odometry_edges) - (n - 1 - first):]
         i = np.array([e[0] - first for e in odometry], dtype=np.int64)
         j = np.array([e[1] - first for e in odometry], dtype=np.int64)
@@ -225,6 +243,6 @@ class AppearanceSLAM:
                           position_j=np.array(pj, dtype=np.int64), position_measurements=np.array(pz).reshape(-1, 2),
                           position_information=np.repeat(place_info[None], len(pi), axis=0))
         result = optimize(graph, method=self.config.estimator)
-        self.node_poses[first:] = [p.copy() for p in result.poses]
+        self.node_poses[first:] = result.poses
         self.solved_nodes = n - first
 

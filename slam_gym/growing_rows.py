@@ -1,0 +1,36 @@
+"""Rows appended one at a time to a numpy array, with amortised doubling: ``n`` appends copy O(n)
+values in all, where ``np.array(list_of_rows)`` after every append copies O(n^2). What a long
+episode accumulates (place nodes, their poses, revisits) is kept this way, so reading it whole
+each step costs a view, not a rebuild.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class GrowingRows:
+    """An ``(n, *shape)`` array of ``dtype`` that grows by appending rows.
+
+    ``view`` is the current rows (a view into the buffer: it stays valid until the next append,
+    and writing into it changes the stored rows).
+    """
+
+    def __init__(self, shape: tuple[int, ...] = (), dtype=float, capacity: int = 16):
+        self._buffer = np.zeros((max(int(capacity), 1), *shape), dtype=dtype)
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def view(self) -> np.ndarray:
+        return self._buffer[: self._n]
+
+    def append(self, row) -> None:
+        if self._n == len(self._buffer):
+            grown = np.zeros((2 * self._n, *self._buffer.shape[1:]), dtype=self._buffer.dtype)
+            grown[: self._n] = self._buffer
+            self._buffer = grown
+        self._buffer[self._n] = row
+        self._n += 1
