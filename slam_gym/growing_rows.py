@@ -12,8 +12,8 @@ import numpy as np
 class GrowingRows:
     """An ``(n, *shape)`` array of ``dtype`` that grows by appending rows.
 
-    ``view`` is the current rows (a view into the buffer: it stays valid until the next append,
-    and writing into it changes the stored rows).
+    ``view`` is the current rows (a view into the buffer: writing into it changes the stored rows;
+    after an append it may be a view of a buffer since replaced, so read it afresh).
     """
 
     def __init__(self, shape: tuple[int, ...] = (), dtype=float, capacity: int = 16):
@@ -28,6 +28,8 @@ class GrowingRows:
         return self._buffer[: self._n]
 
     def append(self, row) -> None:
+        if np.shape(row) != self._buffer.shape[1:]:
+            raise ValueError(f"a row of shape {np.shape(row)}; these rows are {self._buffer.shape[1:]}")
         if self._n == len(self._buffer):
             grown = np.zeros((2 * self._n, *self._buffer.shape[1:]), dtype=self._buffer.dtype)
             grown[: self._n] = self._buffer

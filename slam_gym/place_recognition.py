@@ -16,7 +16,7 @@ query grow linearly in expensive work, so this module works in two stages:
    invariant. Nodes whose stored pose estimate is incompatible with the current estimate (a
    Mahalanobis gate on the position difference with both covariances) are discarded, the ``K`` most
    recent nodes are excluded, and the ``n_candidates`` nearest by descriptor distance (one
-   vectorised distance computation over the whole map) go on.
+   vectorised distance computation over the places the gate keeps) go on.
 2. **KLT test.** For each candidate the circular cross-correlation of the column profiles (the same
    FFTs) proposes coarse shifts; for each proposal the candidate's stored corners (up to
    ``max_corners`` = 100 from ``cv2.goodFeaturesToTrack``, computed once when the place is stored)

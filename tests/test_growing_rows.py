@@ -25,6 +25,8 @@ def test_rows_read_back_as_the_array_of_the_appended_rows():
         flags.append(k % 3 == 0)
     assert np.array_equal(np.flatnonzero(flags.view), np.arange(0, 40, 3))
     assert len(GrowingRows((3,))) == 0 and GrowingRows((3,)).view.shape == (0, 3)
+    with pytest.raises(ValueError, match="shape"):
+        GrowingRows((3,)).append(5.0)  # would broadcast into [5, 5, 5]
 
 
 @pytest.mark.parametrize("kwargs, steps", [({"slam": "appearance", "encoder_noise_deg_s": 40.0}, 2400),
@@ -51,3 +53,8 @@ def test_reported_map_error_is_that_of_the_current_map_every_step(make_env, kwar
     reported, actual, dup_reported, dup_actual = np.array(checked).T
     assert np.array_equal(reported, actual) and np.array_equal(dup_reported, dup_actual)
     assert len(np.unique(reported)) > 10  # the map changed many times over the drive
+    if kwargs["slam"] == "appearance":  # its view is kept between steps and shared: nobody may change it
+        with pytest.raises(ValueError, match="read-only"):
+            env.unwrapped.estimated_map().positions[0] = 0.0
+        with pytest.raises(ValueError, match="read-only"):
+            env.unwrapped.slam.node_poses[0] = 0.0

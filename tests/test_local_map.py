@@ -149,6 +149,19 @@ def _block_or(grid: np.ndarray, step: int) -> np.ndarray:
     return np.bitwise_or.reduce(np.bitwise_or.reduce(grid.reshape(n, step, n, step), axis=3), axis=1)
 
 
+def test_coarse_grids_stay_aligned_when_the_memory_doubles():
+    from slam_gym.envs import local_map
+
+    # A doubling shifts the fine grid by _INITIAL_CELLS // 2 (times a power of two) cells: whole
+    # cells of every coarse grid only if COARSENING ** (MAX_SCALES - 1) divides it.
+    assert (local_map._INITIAL_CELLS // 2) % COARSENING ** (local_map.MAX_SCALES - 1) == 0
+    with pytest.raises(ValueError, match="local_map_scales"):
+        gym.make("ScoutSLAM-v0", observation_keys=KEYS, local_map_scales=local_map.MAX_SCALES + 1)
+    gym.make("ScoutSLAM-v0", observation_keys=KEYS, local_map_scales=local_map.MAX_SCALES).close()
+    with pytest.raises(ValueError, match="scales"):
+        LocalMap(32, 0.15, 3.0, np.zeros(4), scales=2.9)
+
+
 def test_coarse_memories_are_the_fine_one_in_blocks_through_growth():
     angles = np.linspace(0, 2 * np.pi, 128, endpoint=False)
     lm = LocalMap(32, 0.15, 3.0, angles, scales=3)

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from slam_gym import validation as check
+
 CHANNELS = ("free", "obstacle", "track", "features")
 RAY_STRIDE = 2  # every 2nd ring-camera column: 128 rays, about one cell apart at 3 m
 _INITIAL_CELLS = 128  # the memory's first side length; it doubles when the estimate leaves it
@@ -59,10 +61,8 @@ class LocalMap:
 
     def __init__(self, size: int, resolution: float, sensor_range: float, ray_angles: np.ndarray,
                  scales: int = 1):
-        if not 1 <= int(scales) <= MAX_SCALES:
-            raise ValueError(f"scales={scales!r} must be an integer from 1 to {MAX_SCALES}")
         self.size, self.resolution, self.sensor_range = int(size), float(resolution), float(sensor_range)
-        self.scales = int(scales)
+        self.scales = check.integer("scales", scales, 1, MAX_SCALES)
         angles = np.asarray(ray_angles, dtype=float)
         self._ray_cos, self._ray_sin = np.cos(angles), np.sin(angles)
         # Samples one cell apart along a ray (in cells): a cell a diagonal ray steps over is

@@ -160,13 +160,21 @@ class AppearanceSLAMAdapter:
         if len(nodes) == 0:
             return MapView.empty()
         poses, revisits = self.slam.node_poses, self.slam.revisit_edges
-        return MapView(
+        # Kept between steps and shared with every caller: read-only, so none can change it.
+        return _read_only(MapView(
             poses[nodes, :2],
             np.broadcast_to(np.eye(2) * self._place_var, (len(nodes), 2, 2)),
             self._node_truth.view[nodes],
             np.stack([poses[revisits[:, 0], :2], poses[revisits[:, 1], :2]], axis=1),
             true_ids=nodes,  # each revisited place is its own landmark
-        )
+        ))
+
+
+def _read_only(view: MapView) -> MapView:
+    for array in (view.positions, view.covariances, view.true_positions, view.links, view.true_ids):
+        if array is not None:
+            array.flags.writeable = False
+    return view
 
 
 def _resolved(configs):

@@ -24,8 +24,8 @@ readings taken at various positions along the path"): ``landmark_nodes`` lists e
 an end of a revisit edge.
 
 What grows with the episode (node poses, revisits, which nodes are landmarks) is kept in
-``GrowingRows``, so that reading it whole (the map view every step, a window's edges) costs a
-view rather than a rebuild from lists.
+``GrowingRows``, so that reading it whole (the map view after each node, the landmark list)
+costs a view rather than a rebuild from lists.
 """
 
 from __future__ import annotations
@@ -128,13 +128,18 @@ class AppearanceSLAM:
 
     @property
     def node_poses(self) -> np.ndarray:
-        """(n, 3) the nodes' pose estimates (a view: a later solve or node changes it)."""
-        return self._poses.view
+        """(n, 3) the nodes' pose estimates: a read-only view of this moment's (read it afresh
+        after a step, copy it to keep it)."""
+        view = self._poses.view
+        view.flags.writeable = False
+        return view
 
     @property
     def revisit_edges(self) -> np.ndarray:
-        """(K, 2) ``revisits`` as an array (a view)."""
-        return self._revisit_rows.view
+        """(K, 2) ``revisits`` as an array (a read-only view)."""
+        view = self._revisit_rows.view
+        view.flags.writeable = False
+        return view
 
     @property
     def landmark_nodes(self) -> np.ndarray:
@@ -184,7 +189,6 @@ class AppearanceSLAM:
 
     def graph(self) -> PoseGraph:
         """The current pose graph: odometry SE(2) edges and position-only revisit edges."""
-        n = self.n_nodes
         poses = self.node_poses.copy()
         if self.odometry_edges:
             i, j, z, info = (np.array(v) for v in zip(*self.odometry_edges))
@@ -216,7 +220,7 @@ class AppearanceSLAM:
     def solve_full(self) -> None:
         """Re-solve the whole graph (what every revisit does below ``incremental_from`` nodes)."""
         result = optimize(self.graph(), method=self.config.estimator)
-        self.node_poses[:] = result.poses
+        self._poses.view[:] = result.poses
         self._full_at = self.solved_nodes = self.n_nodes
 
     def _solve_window(self, first: int) -> None:
@@ -243,6 +247,6 @@ class AppearanceSLAM:
                           position_j=np.array(pj, dtype=np.int64), position_measurements=np.array(pz).reshape(-1, 2),
                           position_information=np.repeat(place_info[None], len(pi), axis=0))
         result = optimize(graph, method=self.config.estimator)
-        self.node_poses[first:] = result.poses
+        self._poses.view[first:] = result.poses
         self.solved_nodes = n - first
 
