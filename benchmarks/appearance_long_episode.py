@@ -6,8 +6,9 @@ in the same run, with the whole graph re-solved at every revisit, up to ``--peer
 at each checkpoint: nodes, revisits, CPU ms per step over the last interval, its ratio to the
 first interval's (1k steps, before the first lap closes: no revisit yet) and to the 1k-5k
 interval's (revisits at every node from then on, so the place sensor's per-node work is the same
-from there: what grows after it is the graph), the goal being at most 2x at 100k steps, and the
-process's resident memory. Usage:
+from there: what grows after it is the graph), the whole episode's mean CPU ms per step so far
+and its ratio to the first interval's (what a 1k-step episode costs per step), the goal being at
+most 2x at 100k steps, and the process's resident memory. Usage:
 
     python benchmarks/appearance_long_episode.py [--steps 100000] [--peer-steps 20000]
 """
@@ -43,8 +44,10 @@ def run(label: str, steps: int, slam_config: dict) -> None:
     slam = env.unwrapped.slam
     marks = [c for c in CHECKPOINTS if c <= steps] or [steps]
     rates, done, start = [], 0, time.process_time()
+    first = start
     print(f"{label}:")
-    print(f"{'steps':>8s} {'nodes':>7s} {'revisits':>8s} {'ms/step':>8s} {'vs 1k':>7s} {'vs 5k':>7s} {'RSS MB':>8s}")
+    print(f"{'steps':>8s} {'nodes':>7s} {'revisits':>8s} {'ms/step':>8s} {'vs 1k':>7s} {'vs 5k':>7s} "
+          f"{'episode':>8s} {'vs 1k':>7s} {'RSS MB':>8s}")
     for mark in marks:
         while done < mark:
             obs, _, _, _, info = env.step(policy.act(obs, info))
@@ -53,8 +56,9 @@ def run(label: str, steps: int, slam_config: dict) -> None:
         per_step = 1e3 * (now - start) / (mark - (marks[marks.index(mark) - 1] if marks.index(mark) else 0))
         rates.append(per_step)
         vs_5k = f"{per_step / rates[1]:6.2f}x" if len(rates) > 1 else f"{'':>7s}"
+        episode = 1e3 * (now - first) / mark  # the mean over every step so far
         print(f"{mark:8d} {slam.n_nodes:7d} {len(slam.revisits):8d} {per_step:8.2f} {per_step / rates[0]:6.2f}x "
-              f"{vs_5k} {rss_mb():8.0f}", flush=True)
+              f"{vs_5k} {episode:8.2f} {episode / rates[0]:6.2f}x {rss_mb():8.0f}", flush=True)
         start = now
     env.close()
 

@@ -148,6 +148,7 @@ class PlaceRecognizer:
         self._corners: list[np.ndarray] = []  # (n, 1, 2) float32 in padded coordinates
         self._profile_fft: list[np.ndarray] = []  # (bands * 3, W) complex
         self._desc: GrowingRows | None = None  # (n, descriptor size) float32, made by the first place
+        self._desc_norm2 = GrowingRows(())  # each descriptor's squared norm (float64)
         self._pos = GrowingRows((2,))
         self._cov = GrowingRows((2, 2))
         self._poses: list[np.ndarray] = []
@@ -188,6 +189,7 @@ class PlaceRecognizer:
         if self._desc is None:
             self._desc = GrowingRows((desc.size,), np.float32)
         self._desc.append(desc)
+        self._desc_norm2.append(float(desc.astype(float) @ desc))
         pose = np.asarray(pose, dtype=float).ravel()
         self._poses.append(pose.copy())
         self._pos.append(pose[:2])
@@ -214,17 +216,16 @@ class PlaceRecognizer:
             return None
         grey, profile_fft, desc = self._prepare(image)
         m2 = self._gate(pose, covariance, n)
-        idx = np.flatnonzero(m2 <= cfg.gate_chi2)  # the cheap 2-D gate first: descriptors of the gated only
+        idx = self._nearest_few(np.flatnonzero(m2 <= cfg.gate_chi2), desc, n)
         d2 = np.sum((self._desc.view[idx] - desc[None, :]) ** 2, axis=1)
         if np.isfinite(cfg.max_descriptor_distance):
             keep = d2 <= cfg.max_descriptor_distance**2
             idx, d2 = idx[keep], d2[keep]
         if idx.size == 0:
             return None
-        if idx.size > cfg.n_candidates:
-            nearest = np.argpartition(d2, cfg.n_candidates - 1)[: cfg.n_candidates]
-            idx, d2 = idx[nearest], d2[nearest]
-        order = np.argsort(d2, kind="stable")
+        # The n_candidates nearest, nearest first; equal distances (identical descriptors occur)
+        # in node order, so that the choice does not depend on how the places were gathered.
+        order = np.lexsort((idx, d2))[: cfg.n_candidates]
         best: Match | None = None
         w = self._shape[1]
         for node, dist2 in zip(idx[order], d2[order]):
@@ -239,6 +240,26 @@ class PlaceRecognizer:
         if best is None or best.degree < cfg.min_tracked:
             return None
         return best
+
+    def _nearest_few(self, idx: np.ndarray, desc: np.ndarray, n: int) -> np.ndarray:
+        """The places of ``idx`` that can be among the ``n_candidates`` nearest to ``desc``.
+
+        Past a few hundred places, the squared distances ``|a|^2 - 2 a.b + |b|^2`` over all ``n``
+        stored rows take one matrix-vector product, where the exact ``sum((a - b)^2)`` of every
+        gated row costs a copy and two passes of ``n x D`` values; the two differ by rounding
+        only (at most a few ``D * eps`` times the squared norms), so every place within twice that
+        of the ``n_candidates``-th smallest is kept, and the caller ranks those exactly: the same
+        candidates as ranking all of ``idx`` exactly.
+        """
+        k = self.config.n_candidates
+        if idx.size <= 4 * k + 256:
+            return idx
+        rows = self._desc.view[:n]
+        b2 = float(desc @ desc)
+        approx = (self._desc_norm2.view[:n] - 2.0 * (rows @ desc) + b2)[idx]
+        kth = np.partition(approx, k - 1)[k - 1]
+        margin = 64.0 * desc.size * np.finfo(np.float32).eps * (float(self._desc_norm2.view[idx].max()) + b2)
+        return idx[approx <= kth + margin]
 
     def degree_of_match(self, node: int, image: np.ndarray) -> tuple[int, int]:
         """(features tracked, shift) of ``image`` against stored ``node``, with the rotation search."""

@@ -172,3 +172,25 @@ def test_precision_recall_against_ground_truth_proximity():
     print(f"precision={precision:.3f} recall={recall:.3f} {counts}")
     assert precision >= 0.95, counts
     assert recall >= 0.8, counts
+
+
+def test_descriptor_prefilter_keeps_the_nearest_candidates_ties_in_node_order():
+    """Past a few hundred places the candidates are pre-selected by a matrix-vector form of the
+    descriptor distance; ranked exactly afterwards, they are the ``n_candidates`` nearest of all
+    gated places, equal distances (repeated images) going to the older node."""
+    rng = np.random.default_rng(3)
+    rec = PlaceRecognizer(PlaceRecognizerConfig())
+    images = [rng.integers(0, 256, (40, 64, 3), dtype=np.uint8) for _ in range(120)]
+    for k in range(900):  # every image stored several times: exact ties everywhere
+        rec.add(images[k % len(images)] if k % 7 else images[(k * 13) % len(images)], (0.0, 0.0, 0.0))
+    k = rec.config.n_candidates
+    for q in range(40):
+        query = images[q] if q % 2 else rng.integers(0, 256, (40, 64, 3), dtype=np.uint8)
+        _, _, desc = rec._prepare(query)
+        gated = np.flatnonzero(rng.random(len(rec)) < 0.8)
+        exact = np.sum((rec._desc.view[gated] - desc) ** 2, axis=1)
+        expected = gated[np.lexsort((gated, exact))[:k]]
+        few = rec._nearest_few(gated, desc, len(rec))
+        assert len(few) < len(gated) // 4  # the prefilter ran
+        d2 = np.sum((rec._desc.view[few] - desc) ** 2, axis=1)
+        assert np.array_equal(few[np.lexsort((few, d2))[:k]], expected)
