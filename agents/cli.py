@@ -355,7 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy-type", choices=["multi", "mlp"], default="multi",
                    help="multi: CNN on local_map + MLP on the vectors; mlp: flat observation")
     p.add_argument("--max-steps", type=_positive_int, default=1000, help="episode length while training")
-    p.add_argument("--config", default="", help="env keywords key=value[,key=value] (layout=random unless given)")
+    p.add_argument("--config", default="", help="env keywords key=value[,key=value] over the recipe's "
+                   "(agents.rl.TRAIN_CONFIG: layout=random, local_map_scales=2, reward_collision=0.3)")
     p.add_argument("--keys", default=",".join(("local_map", "odometry", "pose_uncertainty")),
                    help="observation keys the agent gets (comma list; flat keys with --policy-type mlp)")
     p.add_argument("--eval-every", type=_non_negative_int, default=50_000,

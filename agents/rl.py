@@ -9,8 +9,11 @@ The recipe (``train``; ``slam-gym train``):
   MLP, joined by SB3's ``MultiInputPolicy`` (``CombinedExtractor``: NatureCNN on the map);
   ``policy_type="mlp"`` with flat keys is the reactive alternative;
 - ``n_envs`` environments in spawned subprocesses (``SubprocVecEnv``), training on seeded random
-  buildings (``layout="random"``, a new one every episode); one torch thread in every process
-  (with two threads on two cores PPO runs several times slower);
+  buildings (``layout="random"``, a new one every episode) with ``TRAIN_CONFIG``: the local map
+  with a second view 4 times coarser and a collision penalty of 0.3; one torch thread in every
+  process (with two threads on two cores PPO runs several times slower);
+- PPO with ``PPO_SETTINGS`` (gamma 0.995) and a Gaussian policy starting at SD e^-1
+  (``LOG_STD_INIT``);
 - logs: ``progress.csv`` (SB3's logger; TensorBoard too when it is installed), ``monitor/``
   (every training episode's return, length and final coverage), ``eval.csv`` (every
   ``eval_every`` steps, the deterministic policy's coverage on held-out seeds ``EVAL_SEEDS`` of
@@ -43,12 +46,21 @@ LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
 # Module-qualified, so that a spawned worker (which has not imported slam_gym) registers it itself.
 ENV_ID = "slam_gym:ScoutSLAM-v0"
 POLICY_TYPES = ("multi", "mlp")
-EVAL_SEEDS = (100_000, 100_001)  # held out: training seeds its environments with seed .. seed + n_envs - 1
-# PPO settings of the recipe (SB3 defaults except the rollout and batch sizes and epochs, chosen so
-# that an update takes a few seconds on two cores).
-PPO_SETTINGS = {"n_steps": 512, "batch_size": 256, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
+EVAL_SEEDS = (100_000, 100_001, 100_002)  # held out: training seeds its environments with seed .. seed + n_envs - 1
+# Environment settings of the recipe under any --config: random buildings; a local map with a
+# view 4 times coarser (38 m across), so that a frontier beyond the fine crop is in sight; a
+# wall contact costing about what three steps of average exploration earn.
+TRAIN_CONFIG = {"layout": "random", "local_map_scales": 2, "reward_collision": 0.3}
+# PPO settings of the recipe: SB3 defaults except the rollout and batch sizes and epochs, chosen so
+# that an update takes a few seconds on two cores, and gamma: a frontier 10 m off is 400 steps
+# away at full speed, and 0.995 weighs rewards about 200 steps ahead.
+PPO_SETTINGS = {"n_steps": 512, "batch_size": 256, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.995,
                 "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0}
 NET_ARCH = {"pi": [64, 64], "vf": [64, 64]}
+# The Gaussian's initial SD (e^-1 = 0.37 of the wheel-speed range): with SB3's 1.0, samples
+# are clipped to +-1 so often that the policy's mean, which evaluation acts on, drifts far from
+# what training sampled (the deterministic policy then drives saturated and gets stuck).
+LOG_STD_INIT = -1.0
 # The trained baseline shipped with the package (weights-only), its settings and learning curve.
 BASELINE_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "ppo_exploration.pt")
 
@@ -82,7 +94,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
           checkpoint_every: int = 50_000, resume: bool = False) -> dict:
     """Train PPO for ``timesteps`` steps in all (the recipe in the module docstring); write
     ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
-    (default ``{"layout": "random"}``)."""
+    (over ``TRAIN_CONFIG``)."""
     _require_sb3()
     import gymnasium as gym
     import torch
@@ -92,7 +104,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     torch.set_num_threads(1)
-    config = {"layout": "random", **(config or {})}  # random buildings unless the config names a layout
+    config = {**TRAIN_CONFIG, **(config or {})}
     kwargs = env_kwargs_for(policy_type, keys, config)
     probe = gym.make(ENV_ID, **kwargs)  # validate the configuration before starting workers
     if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
@@ -110,7 +122,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
                        monitor_dir=os.path.join(out, "monitor"),
                        monitor_kwargs={"info_keywords": ("coverage",), "override_existing": not resume},
                        vec_env_kwargs={"start_method": "spawn"} if n_envs > 1 else None)
-    policy_kwargs = {"net_arch": NET_ARCH}
+    policy_kwargs = {"net_arch": NET_ARCH, "log_std_init": LOG_STD_INIT}
     model = PPO("MultiInputPolicy" if policy_type == "multi" else "MlpPolicy", env, seed=seed, verbose=0,
                 device="cpu", policy_kwargs=policy_kwargs, **PPO_SETTINGS)
     done_before = 0
@@ -201,6 +213,7 @@ def _callback(*args):
             self.next_eval = self.next_checkpoint = 0
 
         def _on_training_start(self) -> None:
+            self.started = time.perf_counter()
             self.next_eval = self.num_timesteps + self.eval_every if self.eval_every else None
             self.next_checkpoint = self.num_timesteps + self.checkpoint_every if self.checkpoint_every else None
 
@@ -235,7 +248,8 @@ def _callback(*args):
             best = os.path.join(self.out, "best_model.pt")
             if mean > _best_so_far(best):
                 save_policy(self.model.policy, best, {**self.meta, "selected_at": self.num_timesteps,
-                                                      "validation_coverage": mean})
+                                                      "validation_coverage": mean,
+                                                      "selected_after_seconds": time.perf_counter() - self.started})
 
     return Callback(*args)
 
@@ -419,7 +433,7 @@ class PPOPolicy:
         """ValueError unless ``space`` (an environment's) gives what this model was trained on."""
         if _policy_space(space) != self.policy.observation_space:
             raise ValueError(f"the environment's observation space {space} is not the model's "
-                             f"{self.policy.observation_space} (a setting such as local_map_size or camera_shape differs)")
+                             f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales or camera_shape differs)")
 
     def reset(self, seed: int | None = None) -> None:
         pass

@@ -223,9 +223,11 @@ class PlaceRecognizer:
             idx, d2 = idx[keep], d2[keep]
         if idx.size == 0:
             return None
-        # The n_candidates nearest, nearest first; equal distances (identical descriptors occur)
-        # in node order, so that the choice does not depend on how the places were gathered.
-        order = np.lexsort((idx, d2))[: cfg.n_candidates]
+        # The n_candidates nearest, nearest first; at equal distances (a route driven again gives
+        # identical images) the newest place first: a revisit then links to the last lap, not to
+        # the first one every time, which would make the first lap's nodes hubs whose
+        # elimination fills the pose graph's factorisation.
+        order = np.lexsort((-idx, d2))[: cfg.n_candidates]
         best: Match | None = None
         w = self._shape[1]
         for node, dist2 in zip(idx[order], d2[order]):

@@ -109,7 +109,7 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     """The recipe end to end at smoke size: local-map CNN, held-out evaluation, checkpoint,
     learning curve, resume, then the weights-only model loads and acts in ``slam-gym eval``."""
     pytest.importorskip("stable_baselines3")
-    from agents.rl import PPOPolicy
+    from agents.rl import EVAL_SEEDS, PPOPolicy
 
     out = tmp_path / "ppo"
     fast = ["--envs", "1", "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64],layout=random",
@@ -120,10 +120,11 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
                  "learning_curve.png"):
         assert (out / name).is_file(), name
     evaluated = (out / "eval.csv").read_text().splitlines()
-    assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + 4
+    rows_per_evaluation = 2 * len(EVAL_SEEDS)  # office and random buildings
+    assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + rows_per_evaluation
     assert main(["train", "--timesteps", "1024", "--resume"] + fast) == 0  # continues to 1024 in all
     assert json.loads((out / "ppo_model.json").read_text())["timesteps"] == 1024
-    assert len((out / "eval.csv").read_text().splitlines()) == 1 + 8
+    assert len((out / "eval.csv").read_text().splitlines()) == 1 + 2 * rows_per_evaluation
     assert (out / "progress-to-512.csv").is_file()  # the first run's log, which SB3 would truncate
     from agents.rl import _monitor_episodes
 

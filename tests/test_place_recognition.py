@@ -177,7 +177,7 @@ def test_precision_recall_against_ground_truth_proximity():
 def test_descriptor_prefilter_keeps_the_nearest_candidates_ties_in_node_order():
     """Past a few hundred places the candidates are pre-selected by a matrix-vector form of the
     descriptor distance; ranked exactly afterwards, they are the ``n_candidates`` nearest of all
-    gated places, equal distances (repeated images) going to the older node."""
+    gated places, equal distances (repeated images) going to the newer node."""
     rng = np.random.default_rng(3)
     rec = PlaceRecognizer(PlaceRecognizerConfig())
     images = [rng.integers(0, 256, (40, 64, 3), dtype=np.uint8) for _ in range(120)]
@@ -189,8 +189,8 @@ def test_descriptor_prefilter_keeps_the_nearest_candidates_ties_in_node_order():
         _, _, desc = rec._prepare(query)
         gated = np.flatnonzero(rng.random(len(rec)) < 0.8)
         exact = np.sum((rec._desc.view[gated] - desc) ** 2, axis=1)
-        expected = gated[np.lexsort((gated, exact))[:k]]
+        expected = gated[np.lexsort((-gated, exact))[:k]]
         few = rec._nearest_few(gated, desc, len(rec))
         assert len(few) < len(gated) // 4  # the prefilter ran
         d2 = np.sum((rec._desc.view[few] - desc) ** 2, axis=1)
-        assert np.array_equal(few[np.lexsort((few, d2))[:k]], expected)
+        assert np.array_equal(few[np.lexsort((-few, d2))[:k]], expected)

@@ -185,7 +185,7 @@ class ScoutSLAMEnv(gym.Env):
       key order, and a flat default without the image; ``metadata["render_fps"]`` = ``1 / dt``;
       ``reset`` options checked; and, past 400 nodes (about 4,800 steps), appearance estimates
       from windowed re-solves (within 0.25 m of whole solves in the test with a 40-node window),
-      with place candidates at equal descriptor distance taken in node order.
+      with the newest of place candidates at equal descriptor distance first.
 
     ## References
 
