@@ -78,11 +78,6 @@ class LocalMap:
         self.memory = None
         self.coarse: list[np.ndarray] = []
 
-    @property
-    def channels(self) -> int:
-        """The observation's channel count, ``4 * scales``."""
-        return len(CHANNELS) * self.scales
-
     def reset(self, position) -> None:
         """Clear the memory, centring a new grid on ``position`` (the start estimate)."""
         n = _INITIAL_CELLS

@@ -75,7 +75,7 @@ class ScoutSLAMEnv(gym.Env):
     | local_map (opt-in) | Box(0, 255, (M, M, 4 L), uint8) | egocentric heading-up map: free, obstacle, track, features |
 
     ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m; L is
-    ``local_map_scales``, 1: more stack views 4 and 16 times coarser) is drawn only from what the
+    ``local_map_scales``, 1; a second and third view are 4 and 16 times coarser) is drawn only from what the
     robot knows: its ring readings laid out from the SLAM's pose *estimate*,
     the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
     the estimate and is exact with ``slam=None``.
