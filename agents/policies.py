@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.evidence_grid import FREE, UNKNOWN, EvidenceGrid, breadth_first, path_to
 from slam_gym.angles import wrap_angle
 
 
@@ -174,77 +175,28 @@ class FrontierExplorer:
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
-        n = int(self.extent / self.resolution)
-        self.grid = np.zeros((n, n), dtype=np.int8)  # 0 unknown, 1 free, 2 occupied
-        self.origin = None
+        self.map = EvidenceGrid(self.resolution, self.sensor_range, self.clearance, self.extent)
         self.path: list[np.ndarray] = []
         self.steps = 0
         self.backing = 0
         self.fallback = RandomWalk(seed=seed)
 
-    def _cells(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ij = np.floor((points - self.origin) / self.resolution).astype(np.intp)
-        n = self.grid.shape[0]
-        return np.clip(ij[:, 1], 0, n - 1), np.clip(ij[:, 0], 0, n - 1)
-
-    def _integrate(self, pose: np.ndarray, ranges: np.ndarray) -> None:
-        k = len(ranges)
-        angles = pose[2] + 2 * np.pi * np.arange(k) / k
-        reach = np.minimum(ranges, self.sensor_range)
-        steps = np.arange(0.0, self.sensor_range, self.resolution * 0.5)
-        along = steps[None, :]
-        inside = along < (reach[:, None] - self.resolution * 0.5)
-        pts = pose[:2] + np.stack([np.cos(angles)[:, None] * along, np.sin(angles)[:, None] * along], -1)
-        r, c = self._cells(pts[inside])
-        free = self.grid[r, c] != 2
-        self.grid[r[free], c[free]] = 1
-        hit = ranges < self.sensor_range
-        ends = pose[:2] + np.stack([np.cos(angles[hit]), np.sin(angles[hit])], -1) * ranges[hit, None]
-        r, c = self._cells(ends)
-        self.grid[r, c] = 2
-
     def _plan(self, pose: np.ndarray) -> list[np.ndarray]:
-        from collections import deque
-
         from scipy import ndimage
 
-        occupied = self.grid == 2
-        inflate = max(1, int(round(self.clearance / self.resolution)))
-        blocked = ndimage.binary_dilation(occupied, iterations=inflate)
-        free = (self.grid == 1) & ~blocked
-        unknown = self.grid == 0
-        frontier = free & ndimage.binary_dilation(unknown)
-        start = self._cells(pose[None, :2])
-        start = (int(start[0][0]), int(start[1][0]))
-        n = self.grid.shape[0]
-        parent = {start: None}
-        queue = deque([start])
+        free = (self.map.grid == FREE) & ~self.map.blocked()
+        frontier = free & ndimage.binary_dilation(self.map.grid == UNKNOWN)
+        start = self.map.cell(pose)
         min_cells = int(0.6 / self.resolution)
-        goal = None
-        while queue:
-            cell = queue.popleft()
-            if frontier[cell] and abs(cell[0] - start[0]) + abs(cell[1] - start[1]) >= min_cells:
-                goal = cell
-                break
-            r, c = cell
-            for nxt in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
-                if 0 <= nxt[0] < n and 0 <= nxt[1] < n and nxt not in parent and (free[nxt] or nxt == start):
-                    parent[nxt] = cell
-                    queue.append(nxt)
+        parent, goal = breadth_first(start, free, lambda cell: frontier[cell] and abs(cell[0] - start[0])
+                                     + abs(cell[1] - start[1]) >= min_cells)
         if goal is None:
             return []
-        cells = []
-        while goal is not None:
-            cells.append(goal)
-            goal = parent[goal]
-        cells = cells[::-1][2::3]
-        return [self.origin + (np.array([c, r]) + 0.5) * self.resolution for r, c in cells]
+        return self.map.centres(path_to(parent, goal)[2::3])
 
     def act(self, observation, info: dict) -> np.ndarray:
         pose = np.asarray(observation["pose_estimate"], dtype=float)
-        if self.origin is None:
-            self.origin = pose[:2] - self.extent / 2
-        self._integrate(pose, np.asarray(observation["ranges"], dtype=float))
+        self.map.integrate(pose, np.asarray(observation["ranges"], dtype=float))
         self.steps += 1
         if info.get("collision") and self.backing == 0:
             self.backing, self.path = 4, []

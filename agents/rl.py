@@ -12,8 +12,13 @@ The recipe (``train``; ``slam-gym train``):
   buildings (``layout="random"``, a new one every episode) with ``TRAIN_CONFIG``: the local map
   with a second view 4 times coarser and a collision penalty of 0.3; one torch thread in every
   process (with two threads on two cores PPO runs several times slower);
-- PPO with ``PPO_SETTINGS`` (gamma 0.995) and a Gaussian policy starting at SD e^-1
-  (``LOG_STD_INIT``);
+- actions (``actions``, one of ``ACTION_MODES``): ``"goal"`` (the default), a point on the map
+  every 25 steps that a planner on the robot's own readings drives to (``agents.goal_actions``,
+  the split of Active Neural SLAM, Chaplot et al. 2020, Sec. 3), PPO with ``GOAL_PPO_SETTINGS``
+  (one PPO step per decision); or ``"wheels"``, the wheel speeds every step, PPO with
+  ``PPO_SETTINGS`` (gamma 0.995). Either way the Gaussian policy starts at SD e^-1
+  (``LOG_STD_INIT``), and ``timesteps``, ``eval_every`` and ``checkpoint_every`` count
+  environment steps;
 - logs: ``progress.csv`` (SB3's logger; TensorBoard too when it is installed), ``monitor/``
   (every training episode's return, length and final coverage), ``eval.csv`` (every
   ``eval_every`` steps, the deterministic policy's coverage on held-out seeds ``EVAL_SEEDS`` of
@@ -25,7 +30,8 @@ The recipe (``train``; ``slam-gym train``):
 
 Model files: ``ppo_model.pt`` holds only tensors (the policy's ``state_dict``), read with
 ``torch.load(weights_only=True)``, which cannot run code; ``ppo_model.json`` holds the
-environment keywords and the network settings that rebuild the policy. A legacy SB3 ``.zip``
+environment keywords, the action mode (with goal actions, the goal settings and the keys the
+network reads) and the network settings that rebuild the policy. A legacy SB3 ``.zip``
 (a pickle: loading it can run any code inside) loads only with ``trust_pickle=True``.
 """
 
@@ -46,6 +52,11 @@ LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
 # Module-qualified, so that a spawned worker (which has not imported slam_gym) registers it itself.
 ENV_ID = "slam_gym:ScoutSLAM-v0"
 POLICY_TYPES = ("multi", "mlp")
+# "wheels": the policy sets the wheel speeds every step; "goal": every GOAL_SETTINGS
+# ["decision_steps"] steps it picks a point on its map and a planner drives there
+# (``agents.goal_actions``, as in Active Neural SLAM).
+ACTION_MODES = ("goal", "wheels")
+GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25}
 EVAL_SEEDS = (100_000, 100_001, 100_002)  # held out: training seeds its environments with seed .. seed + n_envs - 1
 # Environment settings of the recipe under any --config: random buildings; a local map with a
 # view 4 times coarser (38 m across), so that a frontier beyond the fine crop is in sight; a
@@ -61,6 +72,11 @@ NET_ARCH = {"pi": [64, 64], "vf": [64, 64]}
 # are clipped to +-1 so often that the policy's mean, which evaluation acts on, drifts far from
 # what training sampled (the deterministic policy then drives saturated and gets stuck).
 LOG_STD_INIT = -1.0
+# With goal actions, one PPO step is a decision of up to 25 environment steps: rollouts of 256
+# decisions per environment (about 6 episodes), SB3's 10 epochs (an update is cheap next to the
+# rollout), and gamma 0.95 per decision (0.995 per step over 25 steps is 0.88; 0.95 weighs about
+# 20 decisions, 500 steps, ahead).
+GOAL_PPO_SETTINGS = {**PPO_SETTINGS, "n_steps": 256, "batch_size": 128, "n_epochs": 10, "gamma": 0.95}
 # The trained baseline shipped with the package (weights-only), its settings and learning curve.
 BASELINE_MODEL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "models", "ppo_exploration.pt")
 
@@ -74,13 +90,37 @@ def _require_sb3():
         ) from exc
 
 
-def env_kwargs_for(policy_type: str, keys=LOCAL_MAP_KEYS, config: dict | None = None) -> dict:
+def env_kwargs_for(policy_type: str, keys=LOCAL_MAP_KEYS, config: dict | None = None, actions: str = "wheels") -> dict:
+    """The environment keywords of a model: ``config`` with its observation keys (with goal
+    actions, the policy's keys and the goal follower's)."""
     if policy_type not in POLICY_TYPES:
         raise ValueError(f"policy_type={policy_type!r}; choose one of {POLICY_TYPES}")
+    if actions not in ACTION_MODES:
+        raise ValueError(f"actions={actions!r}; choose one of {ACTION_MODES}")
+    if actions == "goal" and policy_type != "multi":
+        raise ValueError("actions='goal' needs policy_type='multi' (the goal follower reads unflattened observations)")
     kwargs = dict(config or {})
-    kwargs["observation_keys"] = tuple(keys)
+    keys = tuple(keys)
+    if actions == "goal":
+        from agents.goal_actions import FOLLOWER_KEYS
+
+        keys += tuple(k for k in FOLLOWER_KEYS if k not in keys)
+    kwargs["observation_keys"] = keys
     kwargs["flatten_observation"] = policy_type == "mlp"
     return kwargs
+
+
+def make_env(env_kwargs: dict, actions: str = "wheels", policy_keys=None, **overrides):
+    """One environment of a model: ``ScoutSLAM-v0`` with ``env_kwargs`` and ``overrides``, wrapped
+    in ``GoalActions`` (seeing ``policy_keys``) for goal actions."""
+    import gymnasium as gym
+
+    env = gym.make(ENV_ID, **{**env_kwargs, **overrides})
+    if actions == "goal":
+        from agents.goal_actions import GoalActions
+
+        env = GoalActions(env, policy_keys, **GOAL_SETTINGS)
+    return env
 
 
 def _policy_class(policy_type: str):
@@ -91,22 +131,28 @@ def _policy_class(policy_type: str):
 
 def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str = "multi", keys=LOCAL_MAP_KEYS,
           config: dict | None = None, max_episode_steps: int = 1000, eval_every: int = 50_000,
-          checkpoint_every: int = 50_000, resume: bool = False) -> dict:
-    """Train PPO for ``timesteps`` steps in all (the recipe in the module docstring); write
-    ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
-    (over ``TRAIN_CONFIG``)."""
+          checkpoint_every: int = 50_000, resume: bool = False, actions: str = "goal",
+          minutes: float | None = None) -> dict:
+    """Train PPO for ``timesteps`` environment steps in all (the recipe in the module docstring);
+    write ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
+    (over ``TRAIN_CONFIG``); ``actions``: one of ``ACTION_MODES``. ``eval_every`` and
+    ``checkpoint_every`` count environment steps too (with goal actions a PPO step is a decision
+    of several). ``minutes``: a wall-clock budget; the run also ends (saving as at the end) once
+    this much time has passed since it started."""
     _require_sb3()
-    import gymnasium as gym
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    if minutes is not None and not (np.isfinite(minutes) and minutes > 0):
+        raise ValueError(f"minutes={minutes!r} must be a positive number")
     torch.set_num_threads(1)
     config = {**TRAIN_CONFIG, **(config or {})}
-    kwargs = env_kwargs_for(policy_type, keys, config)
-    probe = gym.make(ENV_ID, **kwargs)  # validate the configuration before starting workers
+    kwargs = env_kwargs_for(policy_type, keys, config, actions)
+    policy_keys = tuple(keys) if actions == "goal" else None
+    probe = make_env(kwargs, actions, policy_keys)  # validate the configuration before starting workers
     if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
         raise ValueError("local_map_size must be at least 36 for the CNN (NatureCNN's 8x8, 4x4, 3x3 strides)")
     probe.close()
@@ -114,23 +160,25 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     checkpoint = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.isfile(checkpoint):
         raise ValueError(f"--resume: no checkpoint at {checkpoint}")
-    resumed_at = int(torch.load(checkpoint, weights_only=True)["num_timesteps"]) if resume else 0
+    saved = torch.load(checkpoint, weights_only=True) if resume else {}
+    resumed_at = int(saved.get("env_steps", saved.get("num_timesteps", 0))) if resume else 0
     _prepare_logs(out, resumed_at if resume else None)
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
+                       wrapper_class=_goal_actions_wrapper if actions == "goal" else None,
+                       wrapper_kwargs={"policy_keys": policy_keys} if actions == "goal" else None,
                        monitor_dir=os.path.join(out, "monitor"),
                        monitor_kwargs={"info_keywords": ("coverage",), "override_existing": not resume},
                        vec_env_kwargs={"start_method": "spawn"} if n_envs > 1 else None)
     policy_kwargs = {"net_arch": NET_ARCH, "log_std_init": LOG_STD_INIT}
+    ppo_settings = GOAL_PPO_SETTINGS if actions == "goal" else PPO_SETTINGS
     model = PPO("MultiInputPolicy" if policy_type == "multi" else "MlpPolicy", env, seed=seed, verbose=0,
-                device="cpu", policy_kwargs=policy_kwargs, **PPO_SETTINGS)
-    done_before = 0
+                device="cpu", policy_kwargs=policy_kwargs, **ppo_settings)
     if resume:
-        state = torch.load(checkpoint, weights_only=True)
-        model.policy.load_state_dict(state["policy"])
-        model.policy.optimizer.load_state_dict(state["optimizer"])
-        model.num_timesteps = done_before = resumed_at
+        model.policy.load_state_dict(saved["policy"])
+        model.policy.optimizer.load_state_dict(saved["optimizer"])
+        model.num_timesteps = int(saved["num_timesteps"])
     formats = ["csv"]
     try:
         import tensorboard  # noqa: F401
@@ -140,20 +188,27 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
         pass
     model.set_logger(configure(out, formats))
     meta = {"env_kwargs": json_native(kwargs), "observation_order": sorted(kwargs["observation_keys"]),
-            "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": PPO_SETTINGS,
-            "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs}
-    callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta)
+            "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": ppo_settings, "actions": actions,
+            **({"goal": GOAL_SETTINGS, "policy_keys": list(policy_keys)} if actions == "goal" else {}),
+            "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs,
+            **({"minutes": minutes} if minutes is not None else {})}
+    callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta, timesteps, resumed_at,
+                         None if minutes is None else 60.0 * minutes)
     start = time.perf_counter()
     try:
-        model.learn(total_timesteps=max(timesteps - done_before, 0), progress_bar=False, callback=callback,
-                    reset_num_timesteps=not resume)
+        # A PPO step is at least one environment step, so this budget never ends the run before
+        # the callback does, at ``timesteps`` environment steps.
+        if timesteps > resumed_at:
+            model.learn(total_timesteps=timesteps - resumed_at, progress_bar=False, callback=callback,
+                        reset_num_timesteps=not resume)
     finally:
         env.close()
     elapsed = time.perf_counter() - start
     path = os.path.join(out, "ppo_model.pt")
-    save_policy(model.policy, path, {**meta, "train_seconds": elapsed,
-                                     "steps_per_second": (model.num_timesteps - done_before) / max(elapsed, 1e-9)})
-    _save_checkpoint(model, checkpoint)
+    env_steps = max(callback.env_steps, resumed_at)
+    save_policy(model.policy, path, {**meta, "train_seconds": elapsed, "env_steps": env_steps,
+                                     "steps_per_second": (env_steps - resumed_at) / max(elapsed, 1e-9)})
+    _save_checkpoint(model, checkpoint, env_steps)
     learning_curve(out)
     return {"model": path, **json.loads(open(path[:-3] + ".json", encoding="utf-8").read())}
 
@@ -192,11 +247,18 @@ def save_policy(policy, path: str, meta: dict) -> None:
     write_json(path[:-3] + ".json", meta)
 
 
-def _save_checkpoint(model, path: str) -> None:
+def _goal_actions_wrapper(env, policy_keys):
+    """``make_vec_env``'s wrapper for goal actions (module level, so spawned workers find it)."""
+    from agents.goal_actions import GoalActions
+
+    return GoalActions(env, policy_keys, **GOAL_SETTINGS)
+
+
+def _save_checkpoint(model, path: str, env_steps: int) -> None:
     import torch
 
     state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
-             "num_timesteps": int(model.num_timesteps)}
+             "num_timesteps": int(model.num_timesteps), "env_steps": int(env_steps)}
     write_atomically(path, lambda fh: torch.save(state, fh))
 
 
@@ -206,33 +268,40 @@ def _callback(*args):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Callback(BaseCallback):
-        def __init__(self, out, env_kwargs, eval_every, checkpoint_every, max_steps, meta):
+        def __init__(self, out, env_kwargs, eval_every, checkpoint_every, max_steps, meta, timesteps, env_steps,
+                     seconds):
             super().__init__()
+            self.seconds = seconds
             self.out, self.env_kwargs, self.max_steps, self.meta = out, env_kwargs, max_steps, meta
             self.eval_every, self.checkpoint_every = eval_every, checkpoint_every
+            self.timesteps, self.env_steps = timesteps, env_steps  # environment steps: the budget, and done
             self.next_eval = self.next_checkpoint = 0
 
         def _on_training_start(self) -> None:
             self.started = time.perf_counter()
-            self.next_eval = self.num_timesteps + self.eval_every if self.eval_every else None
-            self.next_checkpoint = self.num_timesteps + self.checkpoint_every if self.checkpoint_every else None
+            self.next_eval = self.env_steps + self.eval_every if self.eval_every else None
+            self.next_checkpoint = self.env_steps + self.checkpoint_every if self.checkpoint_every else None
 
         def _on_step(self) -> bool:
-            if self.next_checkpoint is not None and self.num_timesteps >= self.next_checkpoint:
-                _save_checkpoint(self.model, os.path.join(self.out, "checkpoint.pt"))
+            self.env_steps += sum(int(info.get("decision_steps", 1)) for info in self.locals["infos"])
+            if self.next_checkpoint is not None and self.env_steps >= self.next_checkpoint:
+                _save_checkpoint(self.model, os.path.join(self.out, "checkpoint.pt"), self.env_steps)
                 self.next_checkpoint += self.checkpoint_every
-            if self.next_eval is not None and self.num_timesteps >= self.next_eval:
+            if self.next_eval is not None and self.env_steps >= self.next_eval:
                 self._evaluate()
                 self.next_eval += self.eval_every
-            return True
+            if self.seconds is not None and time.perf_counter() - self.started >= self.seconds:
+                return False
+            return self.env_steps < self.timesteps
 
         def _evaluate(self) -> None:
             path = os.path.join(self.out, "eval.csv")
             rows = []
             for layout in ("office", "random"):
                 for seed in EVAL_SEEDS:
-                    coverage = rollout_coverage(self.model.policy, self.env_kwargs, layout, seed, self.max_steps)
-                    rows.append({"timesteps": self.num_timesteps, "layout": layout, "seed": seed,
+                    coverage = rollout_coverage(self.model.policy, self.env_kwargs, layout, seed, self.max_steps,
+                                                self.meta["actions"], self.meta.get("policy_keys"))
+                    rows.append({"timesteps": self.env_steps, "layout": layout, "seed": seed,
                                  "coverage": coverage})
             new = not os.path.isfile(path)
             with open(path, "a", newline="", encoding="utf-8") as fh:
@@ -247,7 +316,7 @@ def _callback(*args):
             mean = float(np.mean([row["coverage"] for row in rows]))
             best = os.path.join(self.out, "best_model.pt")
             if mean > _best_so_far(best):
-                save_policy(self.model.policy, best, {**self.meta, "selected_at": self.num_timesteps,
+                save_policy(self.model.policy, best, {**self.meta, "selected_at": self.env_steps,
                                                       "validation_coverage": mean,
                                                       "selected_after_seconds": time.perf_counter() - self.started})
 
@@ -262,11 +331,10 @@ def _best_so_far(path: str) -> float:
         return -1.0
 
 
-def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps: int) -> float:
+def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps: int, actions: str = "wheels",
+                     policy_keys=None) -> float:
     """Final coverage of one deterministic episode of ``policy`` (an SB3 policy)."""
-    import gymnasium as gym
-
-    env = gym.make(ENV_ID, **{**env_kwargs, "layout": layout, "max_episode_steps": max_steps})
+    env = make_env(env_kwargs, actions, policy_keys, layout=layout, max_episode_steps=max_steps)
     obs, info = env.reset(seed=seed)
     for _ in range(max_steps):
         action, _ = policy.predict(obs, deterministic=True)
@@ -403,6 +471,18 @@ class PPOPolicy:
             raise ValueError(f"ppo:{path}: {meta_path} is not a model's settings file ({exc})") from None
         self.env_kwargs = kwargs
         self.meta = meta
+        self.actions = meta.get("actions", "wheels")
+        if self.actions not in ACTION_MODES:
+            raise ValueError(f"ppo:{path}: {meta_path} gives actions={self.actions!r}; this version knows {ACTION_MODES}")
+        self.policy_keys = tuple(meta.get("policy_keys", ())) or None
+        self.follower = None
+        if self.actions == "goal":
+            from agents.goal_actions import GoalFollower
+
+            if self.policy_keys is None:
+                raise ValueError(f"ppo:{path}: {meta_path} has goal actions but no policy_keys")
+            settings = meta.get("goal", GOAL_SETTINGS)
+            self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"])
         keys = list(kwargs["observation_keys"])
         if policy_type == "mlp" and meta.get("observation_order", keys) != sorted(keys):
             # Flat vectors follow the space's sorted key order; a model that learned another order
@@ -410,7 +490,7 @@ class PPOPolicy:
             raise ValueError(f"ppo:{path}: this flat model was trained on the keys in the order {keys}, the "
                              f"environment flattens them as {sorted(keys)}; retrain it")
         if os.path.isfile(stem + ".pt") and not path.endswith(".zip"):
-            env = gym.make(ENV_ID, **kwargs)
+            env = make_env(kwargs, self.actions, self.policy_keys)
             space, action_space = env.observation_space, env.action_space
             env.close()
             self.policy = _policy_class(policy_type if policy_type in POLICY_TYPES else "mlp")(
@@ -431,13 +511,28 @@ class PPOPolicy:
 
     def check_observation_space(self, space) -> None:
         """ValueError unless ``space`` (an environment's) gives what this model was trained on."""
+        if self.policy_keys is not None:
+            from gymnasium import spaces
+
+            if not isinstance(space, spaces.Dict) or any(k not in space.spaces for k in self.env_kwargs["observation_keys"]):
+                raise ValueError(f"the environment's observation space {space} lacks keys of {self.env_kwargs['observation_keys']}")
+            space = spaces.Dict({k: space.spaces[k] for k in self.policy_keys})
         if _policy_space(space) != self.policy.observation_space:
             raise ValueError(f"the environment's observation space {space} is not the model's "
                              f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales or camera_shape differs)")
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        if self.follower is not None:
+            self.follower.reset(seed)
 
     def act(self, observation, info: dict) -> np.ndarray:
-        action, _ = self.policy.predict(observation, deterministic=True)
-        return np.asarray(action, dtype=np.float32)
+        """The model's action; with goal actions, the goal follower's wheel command, the model
+        choosing a new goal whenever a decision ends (as ``GoalActions`` does)."""
+        if self.follower is None:
+            action, _ = self.policy.predict(observation, deterministic=True)
+            return np.asarray(action, dtype=np.float32)
+        self.follower.observe(observation)
+        if self.follower.needs_goal:
+            goal, _ = self.policy.predict({k: observation[k] for k in self.policy_keys}, deterministic=True)
+            self.follower.set_goal(goal)
+        return self.follower.act(info)

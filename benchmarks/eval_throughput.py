@@ -1,8 +1,8 @@
 """Evaluation throughput (episodes per minute with 1 and 2 workers) and PPO training steps/s.
 
 The peer of each figure is the same work measured in the same run: 2 workers against 1, and PPO
-(the ``slam-gym train`` recipe: CNN on ``local_map``, random buildings, feature SLAM) on 2 and 4
-vectorised environments against 1. Usage:
+(the ``slam-gym train`` recipe: CNN on ``local_map``, goal actions, random buildings, feature
+SLAM; environment steps per second) on 2 and 4 vectorised environments against 1. Usage:
 
     python benchmarks/eval_throughput.py [--episodes 8] [--max-steps 300] [--ppo-steps 4096]
 """
@@ -43,7 +43,8 @@ def main() -> None:
     print(f"eval, frontier explorer, default config, {args.max_steps}-step episodes:")
     print(f"  1 worker  {one:7.1f} episodes/min")
     print(f"  2 workers {two:7.1f} episodes/min   ratio {two / one:.2f}x")
-    print("PPO training (slam-gym train's recipe: CNN on local_map, random buildings, feature SLAM):")
+    print("PPO training (slam-gym train's recipe: CNN on local_map, goal actions, random buildings, feature SLAM; "
+          "environment steps/s):")
     one = ppo_steps_per_second(1, args.ppo_steps)
     print(f"  1 env  {one:7.1f} steps/s")
     for n in (2, 4):

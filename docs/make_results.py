@@ -229,7 +229,8 @@ def _policies(folder):
                 if "selected_after_seconds" in train else "")
     return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "
             f"--timesteps {train['timesteps']} --envs {train['n_envs']} --seed {train['seed']} --config {config} "
-            f"--keys {','.join(train['env_kwargs']['observation_keys'])}` in {train['train_seconds'] / 60:.0f} min "
+            f"--keys {','.join(train.get('policy_keys', train['env_kwargs']['observation_keys']))} "
+            f"--actions {train.get('actions', 'wheels')}` in {train['train_seconds'] / 60:.0f} min "
             f"({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at step "
             f"{train['selected_at']}{selected}, the best on the validation seeds (`best_model.pt`). It is evaluated beside the "
             "scripted policies on seeds no training episode used, and in the office, a building it never saw:", ""] + \

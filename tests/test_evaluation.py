@@ -91,18 +91,21 @@ def test_seed_ranges():
     assert parse_seeds("0-3") == [0, 1, 2, 3] and parse_seeds("2,5") == [2, 5] and parse_seeds("7") == [7]
 
 
-def test_training_on_spawned_environments_from_the_command_line(tmp_path):
+@pytest.mark.parametrize("actions", ["goal", "wheels"])
+def test_training_on_spawned_environments_from_the_command_line(tmp_path, actions):
     """``slam-gym train --envs 2``: the workers are spawned processes that import nothing of the
-    parent's, so the environment id must register itself there."""
+    parent's, so the environment id (and the goal-actions wrapper) must load there."""
     pytest.importorskip("stable_baselines3")
     import subprocess
     import sys
 
     done = subprocess.run([sys.executable, "-m", "agents", "train", "--timesteps", "256", "--envs", "2",
                            "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64]",
-                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                           "--actions", actions, "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "ppo_model.pt").is_file() and (tmp_path / "ppo_model.json").is_file()
+    settings = json.loads((tmp_path / "ppo_model.json").read_text())
+    assert settings["actions"] == actions and settings["env_steps"] >= 256
 
 
 def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
@@ -140,6 +143,14 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
     assert main(["eval", "--policy", f"ppo:{out / 'ppo_model.pt'}", "--seeds", "0", "--workers", "1",
                  "--out", str(tmp_path / "ev")] + FAST) == 0
+    # The model acting step by step (``slam-gym eval``) and decision by decision (the training
+    # wrapper, validation) drive the same episode.
+    from agents.evaluation import run_episode
+    from agents.rl import rollout_coverage
+
+    assert policy.actions == "goal"
+    stepwise = run_episode(f"ppo:{out / 'ppo_model.pt'}", "random", 7, {}, max_steps=64)[0]["coverage"]
+    assert stepwise == rollout_coverage(policy.policy, policy.env_kwargs, "random", 7, 64, "goal", policy.policy_keys)
 
 
 class _Payload:
@@ -223,3 +234,18 @@ def test_the_shipped_baseline_loads_and_explores_more_than_the_random_walk():
     ppo = run_episode(f"ppo:{BASELINE_MODEL}", "office", 100_007, {}, max_steps=600)[0]
     walk = run_episode("random", "office", 100_007, {}, max_steps=600)[0]
     assert ppo["coverage"] > 1.2 * walk["coverage"], (ppo["coverage"], walk["coverage"])
+
+
+def test_a_wall_clock_budget_ends_training_and_saves(tmp_path):
+    """``--minutes``: the run stops once the budget has passed, far short of ``--timesteps``, and
+    saves its model as at the end; a budget that is not a positive number is refused by name."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    args = ["train", "--timesteps", "1000000", "--envs", "1", "--max-steps", "64", "--eval-every", "0",
+            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--out", str(out)]
+    assert main(args + ["--minutes", "0.02"]) == 0
+    settings = json.loads((out / "ppo_model.json").read_text())
+    assert settings["minutes"] == 0.02 and 0 < settings["env_steps"] < 1_000_000
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit, match="minutes"):
+            main(args + ["--minutes", bad])

@@ -1,0 +1,173 @@
+"""Goal actions: a policy chooses where to go, a planner on the robot's own map drives there.
+
+Active Neural SLAM (Chaplot et al., ICLR 2020, Sec. 3) splits exploration the same way: a global
+policy picks a long-term goal on the map every 25 steps, and a planner with a local controller
+takes the steps. Learning *where* to go is then a decision every ``decision_steps`` steps instead
+of a wheel command every step, and walls and doorways are the planner's job.
+
+- ``GoalFollower``: the planner and controller. It keeps an ``EvidenceGrid`` filled from the
+  ``ranges`` ring laid out from ``pose_estimate`` (the robot's knowledge, never the ground truth).
+  A goal action ``a`` in [-1, 1]^2 is the point ``reach * a`` metres ahead (``a[0]``) and to the
+  left (``a[1]``) of the estimated pose; the follower plans a breadth-first path over cells kept
+  clear of obstacles (unknown cells count as passable) to the reachable cell nearest that point,
+  and steers along it for at most ``decision_steps`` steps. It backs off after a bump and plans
+  again; where no step leads nearer the goal, it turns on the spot for one step.
+- ``GoalActions``: a Gymnasium wrapper whose action is the goal. One wrapper step runs the
+  follower until the decision ends (its steps are used up, the path is done, or the episode
+  ends); the reward is the sum of the steps' rewards, ``info`` is the last step's, with
+  ``decision_steps`` (the environment steps taken). The observation is the inner one without the
+  keys only the follower reads (``FOLLOWER_KEYS``, unless the policy asks for them too).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
+from agents.policies import _steer
+
+FOLLOWER_KEYS = ("pose_estimate", "ranges")
+
+
+class GoalFollower:
+    """Drive to goal actions (the module docstring) on an occupancy grid of the robot's readings.
+
+    Parameters
+    ----------
+    reach : metres to the goal of an action at the edge of [-1, 1]^2, along each axis.
+    decision_steps : the most steps one goal is followed.
+    resolution, clearance : the occupancy grid's cell size and the distance kept from obstacles.
+    """
+
+    def __init__(self, reach: float = 8.0, decision_steps: int = 25, resolution: float = 0.2,
+                 clearance: float = 0.25):
+        if not (np.isfinite(reach) and reach > 0):
+            raise ValueError(f"reach={reach!r} must be a positive number of metres")
+        if int(decision_steps) != decision_steps or decision_steps < 1:
+            raise ValueError(f"decision_steps={decision_steps!r} must be a positive integer")
+        self.reach, self.decision_steps = float(reach), int(decision_steps)
+        self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.map.reset()
+        self.path: list[np.ndarray] = []
+        self.goal = None
+        self.steps_left = 0
+        self.backing = 0
+        self._pose = None
+
+    @property
+    def needs_goal(self) -> bool:
+        """True when the current decision is over (or none was made)."""
+        return self.steps_left <= 0
+
+    def observe(self, observation) -> None:
+        """Lay one observation's ``ranges`` into the grid from its ``pose_estimate`` (once per step)."""
+        self._pose = np.asarray(observation["pose_estimate"], dtype=float)
+        self.map.integrate(self._pose, np.asarray(observation["ranges"], dtype=float))
+
+    def goal_point(self, action) -> np.ndarray:
+        """The map-frame point of goal ``action`` (clipped to [-1, 1]^2) from the observed pose."""
+        try:
+            a = np.asarray(action, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"a goal action is 2 finite numbers in [-1, 1] (ahead, left), got {action!r}")
+        ahead, left = self.reach * np.clip(a, -1.0, 1.0)
+        x, y, theta = self._pose
+        c, s = np.cos(theta), np.sin(theta)
+        return np.array([x + c * ahead - s * left, y + s * ahead + c * left])
+
+    def set_goal(self, action) -> None:
+        """Start a decision: plan to goal ``action`` from the last observed pose."""
+        if self._pose is None:
+            raise ValueError("observe() an observation before setting a goal")
+        self.goal = self.goal_point(action)
+        self.steps_left = self.decision_steps
+        self.backing = 0
+        self.path = self._plan()
+
+    def _plan(self) -> list[np.ndarray]:
+        """Waypoints (every third cell) of a shortest path to the reachable cell nearest the goal."""
+        start = self.map.cell(self._pose)
+        target = self.map.cell(self.goal)
+        window = int(np.ceil(1.5 * self.reach / self.map.resolution)) + 2
+        parent, reached = breadth_first(start, ~self.map.blocked(), lambda cell: cell == target, window)
+        if reached is None:
+            cells = np.array(list(parent))
+            d2 = ((cells - np.array(target)) ** 2).sum(axis=1)
+            reached = tuple(int(v) for v in cells[int(np.argmin(d2))])  # first reached among the nearest
+        return self.map.centres(path_to(parent, reached)[1:][1::3] + [reached] if reached != start else [])
+
+    def act(self, info: dict) -> np.ndarray:
+        """The wheel command of one step of the current decision (``info``: the last step's)."""
+        pose = self._pose
+        self.steps_left -= 1
+        if info.get("collision") and self.backing == 0:
+            self.backing = 4
+        if self.backing > 0:
+            self.backing -= 1
+            if self.backing == 0:
+                self.path = self._plan()
+            return np.array([-0.5, -0.5], np.float32)
+        while self.path and np.hypot(*(self.path[0] - pose[:2])) < 0.25:
+            self.path.pop(0)
+        if not self.path:
+            self.steps_left = 0  # arrived, or no step leads nearer: look round and decide again
+            return np.array([-0.6, 0.6], np.float32)
+        if len(self.path) == 1 and np.hypot(*(self.path[0] - pose[:2])) < 0.4:
+            self.steps_left = 0  # the goal is as good as reached
+        return _steer(pose[0], pose[1], pose[2], self.path[0])
+
+
+class GoalActions(gym.Wrapper):
+    """``ScoutSLAM-v0`` with goal actions (the module docstring).
+
+    Parameters
+    ----------
+    env : a ScoutSLAM-v0 environment (unflattened) whose observation holds ``FOLLOWER_KEYS``.
+    policy_keys : the observation keys the policy sees (default: all but ``FOLLOWER_KEYS``).
+    reach, decision_steps : ``GoalFollower``'s.
+    """
+
+    def __init__(self, env, policy_keys=None, reach: float = 8.0, decision_steps: int = 25):
+        super().__init__(env)
+        inner = env.observation_space
+        if not isinstance(inner, spaces.Dict) or any(k not in inner.spaces for k in FOLLOWER_KEYS):
+            raise ValueError(f"GoalActions needs an unflattened observation with the keys {FOLLOWER_KEYS}")
+        keys = tuple(policy_keys) if policy_keys is not None else tuple(k for k in inner.spaces if k not in FOLLOWER_KEYS)
+        unknown = [k for k in keys if k not in inner.spaces]
+        if unknown or not keys:
+            raise ValueError(f"policy_keys={keys!r}: choose from the environment's keys {tuple(inner.spaces)}")
+        self.policy_keys = keys
+        self.follower = GoalFollower(reach=reach, decision_steps=decision_steps)
+        self.observation_space = spaces.Dict({k: inner.spaces[k] for k in keys})
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._info: dict = {}
+
+    def _policy_observation(self, observation) -> dict:
+        return {k: observation[k] for k in self.policy_keys}
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        self.follower.reset()
+        self.follower.observe(observation)
+        self._info = info
+        return self._policy_observation(observation), info
+
+    def step(self, action):
+        self.follower.set_goal(action)
+        total, steps = 0.0, 0
+        while True:
+            observation, reward, terminated, truncated, info = self.env.step(self.follower.act(self._info))
+            self.follower.observe(observation)
+            self._info = info
+            total += float(reward)
+            steps += 1
+            if terminated or truncated or self.follower.needs_goal:
+                break
+        return self._policy_observation(observation), total, terminated, truncated, {**info, "decision_steps": steps}
