@@ -157,7 +157,7 @@ def train(args: argparse.Namespace) -> int:
         summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
                            keys=keys, config=config, max_episode_steps=args.max_steps, eval_every=args.eval_every,
                            checkpoint_every=args.checkpoint_every, resume=args.resume, actions=args.actions,
-                           minutes=args.minutes)
+                           minutes=args.minutes, rollout_steps=args.rollout_steps)
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
     print(f"trained PPO for {summary['env_steps']} environment steps ({summary['steps_per_second']:.0f} steps/s this run); "
@@ -366,8 +366,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint.pt every this many steps (0: only at the end)")
     p.add_argument("--resume", action="store_true", help="continue from --out/checkpoint.pt")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget: stop (and save) after this long")
-    p.add_argument("--actions", choices=["goal", "wheels"], default="goal",
-                   help="goal: pick a point on the map every 25 steps, a planner drives there; wheels: wheel speeds every step")
+    p.add_argument("--rollout-steps", type=_positive_int, default=None,
+                   help="PPO steps per environment between updates (the recipe's unless given)")
+    p.add_argument("--actions", choices=["goal", "wheels"], default=None,
+                   help="goal (default with --policy-type multi): pick a point on the map every 25 steps, a planner "
+                        "drives there; wheels (default with mlp): wheel speeds every step")
     p.add_argument("--out", default="out/train")
     p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")

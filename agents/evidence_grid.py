@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
+MAX_CELLS = 4096  # a side; 16 M cells of one byte
 
 
 class EvidenceGrid:
@@ -24,12 +25,22 @@ class EvidenceGrid:
     resolution : metres per cell.
     sensor_range : how far along a ray cells are marked free, and up to which a ray's end is occupied.
     clearance : planning keeps this many metres from occupied cells (``blocked``).
-    extent : the grid's side in metres.
+    extent : the grid's side in metres (at most ``MAX_CELLS`` cells).
     """
 
     def __init__(self, resolution: float = 0.2, sensor_range: float = 3.0, clearance: float = 0.25,
                  extent: float = 80.0):
-        self.resolution, self.sensor_range, self.clearance, self.extent = resolution, sensor_range, clearance, extent
+        for name, value in (("resolution", resolution), ("sensor_range", sensor_range), ("extent", extent)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}={value!r} must be a positive number of metres")
+        if isinstance(clearance, bool) or not isinstance(clearance, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(clearance) or clearance < 0:
+            raise ValueError(f"clearance={clearance!r} must be a non-negative number of metres")
+        if extent / resolution > MAX_CELLS:
+            raise ValueError(f"extent / resolution = {extent / resolution:.0f} cells a side; at most {MAX_CELLS}")
+        self.resolution, self.sensor_range, self.clearance, self.extent = (
+            float(resolution), float(sensor_range), float(clearance), float(extent))
         self.reset()
 
     def reset(self) -> None:
@@ -72,7 +83,8 @@ class EvidenceGrid:
         self.grid[r, c] = OCCUPIED
 
     def blocked(self) -> np.ndarray:
-        """Cells within ``clearance`` (at least one cell) of an occupied cell."""
+        """Cells within ``round(clearance / resolution)`` (at least one) 4-connected steps of an
+        occupied cell: a city-block margin of about ``clearance``."""
         from scipy import ndimage
 
         inflate = max(1, int(round(self.clearance / self.resolution)))

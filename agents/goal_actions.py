@@ -9,8 +9,10 @@ of a wheel command every step, and walls and doorways are the planner's job.
   ``ranges`` ring laid out from ``pose_estimate`` (the robot's knowledge, never the ground truth).
   A goal action ``a`` in [-1, 1]^2 is the point ``reach * a`` metres ahead (``a[0]``) and to the
   left (``a[1]``) of the estimated pose; the follower plans a breadth-first path over cells kept
-  clear of obstacles (unknown cells count as passable) to the reachable cell nearest that point,
-  and steers along it for at most ``decision_steps`` steps. It backs off after a bump and plans
+  clear of obstacles (unknown cells count as passable), within a square window of 1.5 ``reach``
+  about the robot, to the reached cell nearest that point (a goal reachable only by a detour
+  beyond the window gets the nearest cell inside it), and steers along it for at most
+  ``decision_steps`` steps. It backs off after a bump and plans
   again; where no step leads nearer the goal, it turns on the spot for one step.
 - ``GoalActions``: a Gymnasium wrapper whose action is the goal. One wrapper step runs the
   follower until the decision ends (its steps are used up, the path is done, or the episode
@@ -26,7 +28,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
-from agents.policies import _steer
+from agents.policies import steer
 
 FOLLOWER_KEYS = ("pose_estimate", "ranges")
 
@@ -43,9 +45,10 @@ class GoalFollower:
 
     def __init__(self, reach: float = 8.0, decision_steps: int = 25, resolution: float = 0.2,
                  clearance: float = 0.25):
-        if not (np.isfinite(reach) and reach > 0):
+        if isinstance(reach, bool) or not isinstance(reach, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(reach) or reach <= 0:
             raise ValueError(f"reach={reach!r} must be a positive number of metres")
-        if int(decision_steps) != decision_steps or decision_steps < 1:
+        if isinstance(decision_steps, bool) or not isinstance(decision_steps, (int, np.integer)) or decision_steps < 1:
             raise ValueError(f"decision_steps={decision_steps!r} must be a positive integer")
         self.reach, self.decision_steps = float(reach), int(decision_steps)
         self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
@@ -92,7 +95,8 @@ class GoalFollower:
         self.path = self._plan()
 
     def _plan(self) -> list[np.ndarray]:
-        """Waypoints (every third cell) of a shortest path to the reachable cell nearest the goal."""
+        """Waypoints (every third cell, and the last) of a shortest path to the reached cell
+        nearest the goal."""
         start = self.map.cell(self._pose)
         target = self.map.cell(self.goal)
         window = int(np.ceil(1.5 * self.reach / self.map.resolution)) + 2
@@ -101,7 +105,7 @@ class GoalFollower:
             cells = np.array(list(parent))
             d2 = ((cells - np.array(target)) ** 2).sum(axis=1)
             reached = tuple(int(v) for v in cells[int(np.argmin(d2))])  # first reached among the nearest
-        return self.map.centres(path_to(parent, reached)[1:][1::3] + [reached] if reached != start else [])
+        return self.map.centres(path_to(parent, reached)[2::3] + [reached] if reached != start else [])
 
     def act(self, info: dict) -> np.ndarray:
         """The wheel command of one step of the current decision (``info``: the last step's)."""
@@ -121,7 +125,7 @@ class GoalFollower:
             return np.array([-0.6, 0.6], np.float32)
         if len(self.path) == 1 and np.hypot(*(self.path[0] - pose[:2])) < 0.4:
             self.steps_left = 0  # the goal is as good as reached
-        return _steer(pose[0], pose[1], pose[2], self.path[0])
+        return steer(pose[0], pose[1], pose[2], self.path[0])
 
 
 class GoalActions(gym.Wrapper):

@@ -107,10 +107,10 @@ class PlanFollower:
             if self.done:
                 return np.zeros(2, np.float32)
             goal = self.waypoints[self.index % len(self.waypoints)]
-        return _steer(x, y, theta, goal)
+        return steer(x, y, theta, goal)
 
 
-def _steer(x: float, y: float, theta: float, goal) -> np.ndarray:
+def steer(x: float, y: float, theta: float, goal) -> np.ndarray:
     """Proportional heading control towards ``goal``: turn on the spot when facing away."""
     error = wrap_angle(float(np.arctan2(goal[1] - y, goal[0] - x) - theta))
     turn = float(np.clip(2.0 * error, -1.0, 1.0))
@@ -164,7 +164,7 @@ class FrontierExplorer:
     ray, occupied at its end within ``sensor_range``); frontiers are free cells next to unknown
     ones. Every ``replan_every`` steps, or when the current path is used up, a breadth-first
     search over free cells kept ``clearance`` away from obstacles finds the nearest frontier; the
-    robot follows that path with ``_steer`` on ``pose_estimate``. It needs the observation keys
+    robot follows that path with ``steer`` on ``pose_estimate``. It needs the observation keys
     ``pose_estimate`` and ``ranges``.
     """
 
@@ -209,4 +209,4 @@ class FrontierExplorer:
             self.path = self._plan(pose)
         if not self.path:
             return self.fallback.act(observation, info)
-        return _steer(pose[0], pose[1], pose[2], self.path[0])
+        return steer(pose[0], pose[1], pose[2], self.path[0])

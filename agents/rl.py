@@ -116,11 +116,7 @@ def make_env(env_kwargs: dict, actions: str = "wheels", policy_keys=None, **over
     import gymnasium as gym
 
     env = gym.make(ENV_ID, **{**env_kwargs, **overrides})
-    if actions == "goal":
-        from agents.goal_actions import GoalActions
-
-        env = GoalActions(env, policy_keys, **GOAL_SETTINGS)
-    return env
+    return goal_actions(env, policy_keys) if actions == "goal" else env
 
 
 def _policy_class(policy_type: str):
@@ -131,14 +127,17 @@ def _policy_class(policy_type: str):
 
 def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str = "multi", keys=LOCAL_MAP_KEYS,
           config: dict | None = None, max_episode_steps: int = 1000, eval_every: int = 50_000,
-          checkpoint_every: int = 50_000, resume: bool = False, actions: str = "goal",
-          minutes: float | None = None) -> dict:
+          checkpoint_every: int = 50_000, resume: bool = False, actions: str | None = None,
+          minutes: float | None = None, rollout_steps: int | None = None) -> dict:
     """Train PPO for ``timesteps`` environment steps in all (the recipe in the module docstring);
     write ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
-    (over ``TRAIN_CONFIG``); ``actions``: one of ``ACTION_MODES``. ``eval_every`` and
+    (over ``TRAIN_CONFIG``); ``actions``: one of ``ACTION_MODES`` (None: ``"goal"`` for the
+    ``"multi"`` policy, ``"wheels"`` for the flat ``"mlp"`` one). ``eval_every`` and
     ``checkpoint_every`` count environment steps too (with goal actions a PPO step is a decision
     of several). ``minutes``: a wall-clock budget; the run also ends (saving as at the end) once
-    this much time has passed since it started."""
+    this much time has passed since it started. The run ends at the first PPO update after either
+    budget. ``rollout_steps``: PPO steps per environment between updates (the recipe's
+    ``n_steps`` unless given; smaller for a quick try)."""
     _require_sb3()
     import torch
     from stable_baselines3 import PPO
@@ -146,6 +145,11 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    if actions is None:
+        actions = "goal" if policy_type == "multi" else "wheels"
+    if rollout_steps is not None and (isinstance(rollout_steps, bool) or not isinstance(rollout_steps, int)
+                                      or rollout_steps < 2):
+        raise ValueError(f"rollout_steps={rollout_steps!r} must be an integer of at least 2")
     if minutes is not None and not (np.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes={minutes!r} must be a positive number")
     torch.set_num_threads(1)
@@ -161,18 +165,24 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     if resume and not os.path.isfile(checkpoint):
         raise ValueError(f"--resume: no checkpoint at {checkpoint}")
     saved = torch.load(checkpoint, weights_only=True) if resume else {}
+    if resume and (saved.get("actions", "wheels"), saved.get("policy_type", policy_type)) != (actions, policy_type):
+        raise ValueError(f"--resume: {checkpoint} was trained with --actions {saved.get('actions', 'wheels')} and "
+                         f"--policy-type {saved.get('policy_type', policy_type)}; resume it with the same")
     resumed_at = int(saved.get("env_steps", saved.get("num_timesteps", 0))) if resume else 0
     _prepare_logs(out, resumed_at if resume else None)
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
-                       wrapper_class=_goal_actions_wrapper if actions == "goal" else None,
+                       wrapper_class=goal_actions if actions == "goal" else None,
                        wrapper_kwargs={"policy_keys": policy_keys} if actions == "goal" else None,
                        monitor_dir=os.path.join(out, "monitor"),
                        monitor_kwargs={"info_keywords": ("coverage",), "override_existing": not resume},
                        vec_env_kwargs={"start_method": "spawn"} if n_envs > 1 else None)
     policy_kwargs = {"net_arch": NET_ARCH, "log_std_init": LOG_STD_INIT}
-    ppo_settings = GOAL_PPO_SETTINGS if actions == "goal" else PPO_SETTINGS
+    ppo_settings = dict(GOAL_PPO_SETTINGS if actions == "goal" else PPO_SETTINGS)
+    if rollout_steps is not None:
+        ppo_settings["n_steps"] = rollout_steps
+        ppo_settings["batch_size"] = min(ppo_settings["batch_size"], rollout_steps * n_envs)
     model = PPO("MultiInputPolicy" if policy_type == "multi" else "MlpPolicy", env, seed=seed, verbose=0,
                 device="cpu", policy_kwargs=policy_kwargs, **ppo_settings)
     if resume:
@@ -197,7 +207,9 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     start = time.perf_counter()
     try:
         # A PPO step is at least one environment step, so this budget never ends the run before
-        # the callback does, at ``timesteps`` environment steps.
+        # the callback does, at the first update after ``timesteps`` environment steps (or after
+        # ``minutes``). SB3's ``progress_remaining`` follows PPO steps against this bound, so a
+        # learning-rate schedule would not reach its end with goal actions (the recipe's are constant).
         if timesteps > resumed_at:
             model.learn(total_timesteps=timesteps - resumed_at, progress_bar=False, callback=callback,
                         reset_num_timesteps=not resume)
@@ -208,7 +220,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     env_steps = max(callback.env_steps, resumed_at)
     save_policy(model.policy, path, {**meta, "train_seconds": elapsed, "env_steps": env_steps,
                                      "steps_per_second": (env_steps - resumed_at) / max(elapsed, 1e-9)})
-    _save_checkpoint(model, checkpoint, env_steps)
+    _save_checkpoint(model, checkpoint, env_steps, meta)
     learning_curve(out)
     return {"model": path, **json.loads(open(path[:-3] + ".json", encoding="utf-8").read())}
 
@@ -227,6 +239,12 @@ def _prepare_logs(out: str, resumed_at: int | None) -> None:
     if os.path.isfile(progress):
         os.replace(progress, os.path.join(out, f"progress-to-{resumed_at}.csv"))
     rows = [r for r in _read_csv(evals) if int(r["timesteps"]) <= resumed_at]
+    best = _read_json(os.path.join(out, "best_model.json")) or {}
+    if best.get("selected_at", 0) > resumed_at:
+        # chosen by an evaluation the resumed run repeats; the best before it was overwritten
+        for name in ("best_model.pt", "best_model.json"):
+            if os.path.isfile(os.path.join(out, name)):
+                os.unlink(os.path.join(out, name))
     if os.path.isfile(evals):
         import io
 
@@ -247,18 +265,20 @@ def save_policy(policy, path: str, meta: dict) -> None:
     write_json(path[:-3] + ".json", meta)
 
 
-def _goal_actions_wrapper(env, policy_keys):
-    """``make_vec_env``'s wrapper for goal actions (module level, so spawned workers find it)."""
+def goal_actions(env, policy_keys):
+    """``env`` wrapped in ``GoalActions`` with the recipe's ``GOAL_SETTINGS``, the network seeing
+    ``policy_keys`` (module level: ``make_vec_env``'s spawned workers import it)."""
     from agents.goal_actions import GoalActions
 
     return GoalActions(env, policy_keys, **GOAL_SETTINGS)
 
 
-def _save_checkpoint(model, path: str, env_steps: int) -> None:
+def _save_checkpoint(model, path: str, env_steps: int, meta: dict) -> None:
     import torch
 
     state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
-             "num_timesteps": int(model.num_timesteps), "env_steps": int(env_steps)}
+             "num_timesteps": int(model.num_timesteps), "env_steps": int(env_steps),
+             "actions": meta["actions"], "policy_type": meta["policy_type"]}
     write_atomically(path, lambda fh: torch.save(state, fh))
 
 
@@ -276,6 +296,7 @@ def _callback(*args):
             self.eval_every, self.checkpoint_every = eval_every, checkpoint_every
             self.timesteps, self.env_steps = timesteps, env_steps  # environment steps: the budget, and done
             self.next_eval = self.next_checkpoint = 0
+            self.done = False
 
         def _on_training_start(self) -> None:
             self.started = time.perf_counter()
@@ -284,15 +305,20 @@ def _callback(*args):
 
         def _on_step(self) -> bool:
             self.env_steps += sum(int(info.get("decision_steps", 1)) for info in self.locals["infos"])
+            if self.done:
+                return False  # the budget ran out in the last rollout, which PPO has now learnt from
             if self.next_checkpoint is not None and self.env_steps >= self.next_checkpoint:
-                _save_checkpoint(self.model, os.path.join(self.out, "checkpoint.pt"), self.env_steps)
-                self.next_checkpoint += self.checkpoint_every
+                _save_checkpoint(self.model, os.path.join(self.out, "checkpoint.pt"), self.env_steps, self.meta)
+                self.next_checkpoint = _next_multiple(self.env_steps, self.checkpoint_every)
             if self.next_eval is not None and self.env_steps >= self.next_eval:
                 self._evaluate()
-                self.next_eval += self.eval_every
-            if self.seconds is not None and time.perf_counter() - self.started >= self.seconds:
-                return False
-            return self.env_steps < self.timesteps
+                self.next_eval = _next_multiple(self.env_steps, self.eval_every)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            self.logger.record("time/env_steps", self.env_steps)
+            self.done = self.env_steps >= self.timesteps or (
+                self.seconds is not None and time.perf_counter() - self.started >= self.seconds)
 
         def _evaluate(self) -> None:
             path = os.path.join(self.out, "eval.csv")
@@ -321,6 +347,11 @@ def _callback(*args):
                                                       "selected_after_seconds": time.perf_counter() - self.started})
 
     return Callback(*args)
+
+
+def _next_multiple(steps: int, every: int) -> int:
+    """The first multiple of ``every`` above ``steps`` (one PPO step can pass several)."""
+    return (steps // every + 1) * every
 
 
 def _best_so_far(path: str) -> float:
@@ -482,7 +513,10 @@ class PPOPolicy:
             if self.policy_keys is None:
                 raise ValueError(f"ppo:{path}: {meta_path} has goal actions but no policy_keys")
             settings = meta.get("goal", GOAL_SETTINGS)
-            self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"])
+            try:
+                self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"ppo:{path}: {meta_path} has no valid goal settings ({exc!r})") from None
         keys = list(kwargs["observation_keys"])
         if policy_type == "mlp" and meta.get("observation_order", keys) != sorted(keys):
             # Flat vectors follow the space's sorted key order; a model that learned another order

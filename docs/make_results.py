@@ -77,7 +77,7 @@ SECTIONS = {
                                   "--peer-steps", "20000"]], [], {}),
     "eval_throughput": ("Evaluation episodes per minute and PPO steps per second",
                         [[sys.executable, "{root}/benchmarks/eval_throughput.py", "--episodes", "6",
-                          "--max-steps", "300", "--ppo-steps", "2048"]], [], {}),
+                          "--max-steps", "300", "--rollouts", "2"]], [], {}),
 }
 
 def machine() -> str:

@@ -277,12 +277,14 @@ NOTEBOOKS["rl_exploration.ipynb"] = [
 The shipped PPO baseline (`agents/models/ppo_exploration.pt`, trained by `slam-gym train` on
 random buildings: a CNN on the egocentric `local_map` built from the SLAM's pose estimate, plus
 an MLP on the odometry and the pose uncertainty) against the random walk and the frontier
-explorer, on a random building it never trained on. The learning curve is the one recorded
-while it trained; retrain it (about an hour on two cores) with
+explorer, on a random building it never trained on. Its actions are goals: every 25 steps it
+picks a point on its map, and a planner on the robot's own range readings drives there
+(`agents.goal_actions`). The learning curve is the one recorded while it trained; retrain it
+(an hour on two cores) with
 
 ```
-slam-gym train --timesteps 640000 --envs 2 --out out/train
-slam-gym eval --policy ppo:out/train/ppo_model.pt,frontier,random --layout office,random --seeds 100-109
+slam-gym train --timesteps 3000000 --minutes 60 --envs 2 --out out/train
+slam-gym eval --policy ppo:out/train/best_model.pt,frontier,random --layout office,random --seeds 100-109
 ```
 """),
     code(SETUP),
@@ -292,8 +294,9 @@ import json
 from agents import evaluation, rl
 
 settings = json.load(open(rl.BASELINE_MODEL[:-3] + ".json"))
-print(f"trained {settings['timesteps']} steps in {settings['train_seconds'] / 60:.0f} min on {settings['n_envs']} envs; "
-      f"observation keys {settings['env_kwargs']['observation_keys']}")
+print(f"trained {settings.get('env_steps', settings['timesteps'])} steps in {settings['train_seconds'] / 60:.0f} min "
+      f"on {settings['n_envs']} envs, {settings.get('actions', 'wheels')} actions; the network reads "
+      f"{settings.get('policy_keys', settings['env_kwargs']['observation_keys'])}")
 plt.figure(figsize=(6.4, 4.2))
 plt.imshow(plt.imread(rl.BASELINE_MODEL[:-3] + "_curve.png"))
 plt.axis("off")

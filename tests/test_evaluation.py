@@ -101,7 +101,7 @@ def test_training_on_spawned_environments_from_the_command_line(tmp_path, action
 
     done = subprocess.run([sys.executable, "-m", "agents", "train", "--timesteps", "256", "--envs", "2",
                            "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64]",
-                           "--actions", actions, "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                           "--actions", actions, "--rollout-steps", "8", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "ppo_model.pt").is_file() and (tmp_path / "ppo_model.json").is_file()
     settings = json.loads((tmp_path / "ppo_model.json").read_text())
@@ -116,7 +116,7 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
 
     out = tmp_path / "ppo"
     fast = ["--envs", "1", "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64],layout=random",
-            "--eval-every", "512", "--checkpoint-every", "512", "--out", str(out)]
+            "--eval-every", "512", "--checkpoint-every", "512", "--rollout-steps", "8", "--out", str(out)]
     assert main(["train", "--timesteps", "512"] + fast) == 0
     assert not [p for p in os.listdir(out) if p.startswith(".")]  # no half-written temp file
     for name in ("ppo_model.pt", "ppo_model.json", "best_model.pt", "checkpoint.pt", "eval.csv", "progress.csv",
@@ -125,10 +125,12 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     evaluated = (out / "eval.csv").read_text().splitlines()
     rows_per_evaluation = 2 * len(EVAL_SEEDS)  # office and random buildings
     assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + rows_per_evaluation
+    # the run ends at the first update past its budget: one evaluation, at 512 steps or just past
+    assert 512 <= json.loads((out / "best_model.json").read_text())["selected_at"] < 1024
     assert main(["train", "--timesteps", "1024", "--resume"] + fast) == 0  # continues to 1024 in all
     assert json.loads((out / "ppo_model.json").read_text())["timesteps"] == 1024
     assert len((out / "eval.csv").read_text().splitlines()) == 1 + 2 * rows_per_evaluation
-    assert (out / "progress-to-512.csv").is_file()  # the first run's log, which SB3 would truncate
+    assert len(list(out.glob("progress-to-*.csv"))) == 1  # the first run's log, which SB3 would truncate
     from agents.rl import _monitor_episodes
 
     ends = [e["t"] for e in _monitor_episodes(str(out / "monitor"))]
@@ -242,10 +244,26 @@ def test_a_wall_clock_budget_ends_training_and_saves(tmp_path):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "ppo"
     args = ["train", "--timesteps", "1000000", "--envs", "1", "--max-steps", "64", "--eval-every", "0",
-            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--out", str(out)]
+            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--rollout-steps", "8",
+            "--out", str(out)]
     assert main(args + ["--minutes", "0.02"]) == 0
     settings = json.loads((out / "ppo_model.json").read_text())
     assert settings["minutes"] == 0.02 and 0 < settings["env_steps"] < 1_000_000
     for bad in ("0", "-1", "nan"):
         with pytest.raises(SystemExit, match="minutes"):
             main(args + ["--minutes", bad])
+
+
+def test_resuming_needs_the_action_mode_the_checkpoint_was_trained_with(tmp_path):
+    """A wheel-speed checkpoint and a goal network have the same shapes; resuming one as the other
+    would go on silently, so it is refused by name."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "ppo"
+    args = ["train", "--timesteps", "256", "--envs", "1", "--max-steps", "64", "--eval-every", "0",
+            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--rollout-steps", "64",
+            "--out", str(out)]
+    assert main(args + ["--actions", "wheels"]) == 0
+    with pytest.raises(SystemExit, match="--actions wheels"):
+        main(args + ["--resume", "--timesteps", "512"])
+    assert main(args + ["--resume", "--timesteps", "512", "--actions", "wheels"]) == 0
+    assert json.loads((out / "ppo_model.json").read_text())["env_steps"] == 512
