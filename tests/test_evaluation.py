@@ -238,14 +238,19 @@ def test_the_shipped_baseline_loads_and_explores_more_than_the_random_walk():
     assert ppo["coverage"] > 1.2 * walk["coverage"], (ppo["coverage"], walk["coverage"])
 
 
+def _quick_training(out, timesteps: int, rollout_steps: int) -> list[str]:
+    """``slam-gym train`` arguments for a one-environment run of a few seconds."""
+    return ["train", "--timesteps", str(timesteps), "--envs", "1", "--max-steps", "64", "--eval-every", "0",
+            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]",
+            "--rollout-steps", str(rollout_steps), "--out", str(out)]
+
+
 def test_a_wall_clock_budget_ends_training_and_saves(tmp_path):
     """``--minutes``: the run stops once the budget has passed, far short of ``--timesteps``, and
     saves its model as at the end; a budget that is not a positive number is refused by name."""
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "ppo"
-    args = ["train", "--timesteps", "1000000", "--envs", "1", "--max-steps", "64", "--eval-every", "0",
-            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--rollout-steps", "8",
-            "--out", str(out)]
+    args = _quick_training(out, 1_000_000, 8)
     assert main(args + ["--minutes", "0.02"]) == 0
     settings = json.loads((out / "ppo_model.json").read_text())
     assert settings["minutes"] == 0.02 and 0 < settings["env_steps"] < 1_000_000
@@ -259,9 +264,7 @@ def test_resuming_needs_the_action_mode_the_checkpoint_was_trained_with(tmp_path
     would go on silently, so it is refused by name."""
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "ppo"
-    args = ["train", "--timesteps", "256", "--envs", "1", "--max-steps", "64", "--eval-every", "0",
-            "--checkpoint-every", "0", "--config", "slam=odometry,camera_shape=[36,64]", "--rollout-steps", "64",
-            "--out", str(out)]
+    args = _quick_training(out, 256, 64)
     assert main(args + ["--actions", "wheels"]) == 0
     with pytest.raises(SystemExit, match="--actions wheels"):
         main(args + ["--resume", "--timesteps", "512"])
