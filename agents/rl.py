@@ -201,6 +201,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
             "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": ppo_settings, "actions": actions,
             **({"goal": GOAL_SETTINGS, "policy_keys": list(policy_keys)} if actions == "goal" else {}),
             "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs,
+            "eval_every": eval_every,
             **({"minutes": minutes} if minutes is not None else {})}
     callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta, timesteps, resumed_at,
                          None if minutes is None else 60.0 * minutes)

@@ -225,13 +225,15 @@ def _policies(folder):
     config = ",".join(f"{k}={v}" for k, v in train["env_kwargs"].items()
                       if k not in ("observation_keys", "flatten_observation"))
     table = re.sub(r"ppo:\S*?/agents/models/", "ppo:agents/models/", (folder / "summary.md").read_text())
+    minutes = f" --minutes {train['minutes']:g}" if "minutes" in train else ""
+    every = f" --eval-every {train['eval_every']}" if "eval_every" in train else ""
     selected = (f", saved {train['selected_after_seconds'] / 60:.0f} min into the run"
                 if "selected_after_seconds" in train else "")
     return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "
-            f"--timesteps {train['timesteps']} --envs {train['n_envs']} --seed {train['seed']} --config {config} "
+            f"--timesteps {train['timesteps']}{minutes} --envs {train['n_envs']} --seed {train['seed']}{every} --config {config} "
             f"--keys {','.join(train.get('policy_keys', train['env_kwargs']['observation_keys']))} "
             f"--actions {train.get('actions', 'wheels')}` in {train['train_seconds'] / 60:.0f} min "
-            f"({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at step "
+            f"({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at environment step "
             f"{train['selected_at']}{selected}, the best on the validation seeds (`best_model.pt`). It is evaluated beside the "
             "scripted policies on seeds no training episode used, and in the office, a building it never saw:", ""] + \
         table.rstrip("\n").splitlines() + \
