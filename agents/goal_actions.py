@@ -131,6 +131,13 @@ class GoalFollower:
 class GoalActions(gym.Wrapper):
     """``ScoutSLAM-v0`` with goal actions (the module docstring).
 
+    - Action: ``Box(-1, 1, (2,), float32)``, the goal ``reach * a`` metres ahead and to the left of
+      the estimated pose; non-finite or wrongly shaped actions raise ``ValueError``.
+    - Observation: the inner ``Dict`` restricted to ``policy_keys``.
+    - Reward: the sum of the inner rewards over the decision's steps; ``terminated`` and
+      ``truncated`` are the last step's, and ``info`` is its info with ``decision_steps``.
+    - Reset: the inner reset, and an empty occupancy grid.
+
     Parameters
     ----------
     env : a ScoutSLAM-v0 environment (unflattened) whose observation holds ``FOLLOWER_KEYS``.
