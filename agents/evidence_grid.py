@@ -12,6 +12,8 @@ from collections import deque
 
 import numpy as np
 
+from slam_gym import validation as check
+
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 MAX_CELLS = 4096  # a side; 16 M cells of one byte
 
@@ -30,17 +32,12 @@ class EvidenceGrid:
 
     def __init__(self, resolution: float = 0.2, sensor_range: float = 3.0, clearance: float = 0.25,
                  extent: float = 80.0):
-        for name, value in (("resolution", resolution), ("sensor_range", sensor_range), ("extent", extent)):
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name}={value!r} must be a positive number of metres")
-        if isinstance(clearance, bool) or not isinstance(clearance, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(clearance) or clearance < 0:
-            raise ValueError(f"clearance={clearance!r} must be a non-negative number of metres")
-        if extent / resolution > MAX_CELLS:
-            raise ValueError(f"extent / resolution = {extent / resolution:.0f} cells a side; at most {MAX_CELLS}")
-        self.resolution, self.sensor_range, self.clearance, self.extent = (
-            float(resolution), float(sensor_range), float(clearance), float(extent))
+        self.resolution = check.number("resolution", resolution, 0.0, low_open=True)
+        self.sensor_range = check.number("sensor_range", sensor_range, 0.0, low_open=True)
+        self.clearance = check.number("clearance", clearance, 0.0)
+        self.extent = check.number("extent", extent, 0.0, low_open=True)
+        if self.extent / self.resolution > MAX_CELLS:
+            raise ValueError(f"extent / resolution = {self.extent / self.resolution:.0f} cells a side; at most {MAX_CELLS}")
         self.reset()
 
     def reset(self) -> None:

@@ -29,6 +29,7 @@ from gymnasium import spaces
 
 from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
 from agents.policies import steer
+from slam_gym import validation as check
 
 FOLLOWER_KEYS = ("pose_estimate", "ranges")
 
@@ -45,12 +46,8 @@ class GoalFollower:
 
     def __init__(self, reach: float = 8.0, decision_steps: int = 25, resolution: float = 0.2,
                  clearance: float = 0.25):
-        if isinstance(reach, bool) or not isinstance(reach, (int, float, np.integer, np.floating)) \
-                or not np.isfinite(reach) or reach <= 0:
-            raise ValueError(f"reach={reach!r} must be a positive number of metres")
-        if isinstance(decision_steps, bool) or not isinstance(decision_steps, (int, np.integer)) or decision_steps < 1:
-            raise ValueError(f"decision_steps={decision_steps!r} must be a positive integer")
-        self.reach, self.decision_steps = float(reach), int(decision_steps)
+        self.reach = check.number("reach", reach, 0.0, low_open=True)
+        self.decision_steps = check.integer("decision_steps", decision_steps, 1)
         self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
         self.reset()
 
