@@ -157,7 +157,8 @@ def train(args: argparse.Namespace) -> int:
         summary = rl.train(args.timesteps, args.seed, args.out, n_envs=args.envs, policy_type=args.policy_type,
                            keys=keys, config=config, max_episode_steps=args.max_steps, eval_every=args.eval_every,
                            checkpoint_every=args.checkpoint_every, resume=args.resume, actions=args.actions,
-                           minutes=args.minutes, rollout_steps=args.rollout_steps)
+                           minutes=args.minutes, rollout_steps=args.rollout_steps,
+                           goal=None if args.goal_target is None else {"target": args.goal_target})
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
     print(f"trained PPO for {summary['env_steps']} environment steps ({summary['steps_per_second']:.0f} steps/s this run); "
@@ -371,6 +372,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actions", choices=["goal", "wheels"], default=None,
                    help="goal (default with --policy-type multi): pick a point on the map every 25 steps, a planner "
                         "drives there; wheels (default with mlp): wheel speeds every step")
+    p.add_argument("--goal-target", choices=["point", "frontier"], default=None,
+                   help="with goal actions, drive to the reached cell (point) or frontier cell (frontier) nearest "
+                        "the goal (the recipe's unless given)")
     p.add_argument("--out", default="out/train")
     p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")

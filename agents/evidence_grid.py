@@ -88,6 +88,15 @@ class EvidenceGrid:
         return ndimage.binary_dilation(self.grid == OCCUPIED, iterations=inflate)
 
 
+    def frontier(self, blocked: np.ndarray | None = None) -> np.ndarray:
+        """Frontier cells: free, not ``blocked`` (default ``self.blocked()``), and 4-adjacent to an
+        unknown cell (Yamauchi 1997)."""
+        from scipy import ndimage
+
+        blocked = self.blocked() if blocked is None else blocked
+        return (self.grid == FREE) & ~blocked & ndimage.binary_dilation(self.grid == UNKNOWN)
+
+
 def breadth_first(start: tuple[int, int], passable: np.ndarray, stop=None,
                   window: int | None = None) -> tuple[dict, tuple[int, int] | None]:
     """Breadth-first search over 4-connected ``passable`` cells from ``start`` (which need not be

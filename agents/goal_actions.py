@@ -32,6 +32,12 @@ from agents.policies import steer
 from slam_gym import validation as check
 
 FOLLOWER_KEYS = ("pose_estimate", "ranges")
+# What a goal drives to: "point", the reached cell nearest the goal point; "frontier", the reached
+# frontier cell (seen floor next to unseen) nearest it, so that every decision ends where
+# something is left to see (the policy learns which frontier to take, as in Niroui et al., RA-L
+# 2019); "frontier" falls back to "point" when no frontier lies in the window.
+TARGETS = ("point", "frontier")
+MIN_FRONTIER_DISTANCE = 0.6  # metres: a frontier under the robot is seen by looking round, not by driving
 
 
 class GoalFollower:
@@ -41,13 +47,16 @@ class GoalFollower:
     ----------
     reach : metres to the goal of an action at the edge of [-1, 1]^2, along each axis.
     decision_steps : the most steps one goal is followed.
+    target : ``TARGETS``: drive to the reached cell ("point") or frontier cell ("frontier")
+        nearest the goal point.
     resolution, clearance : the occupancy grid's cell size and the distance kept from obstacles.
     """
 
     def __init__(self, reach: float = 8.0, decision_steps: int = 25, resolution: float = 0.2,
-                 clearance: float = 0.25):
+                 clearance: float = 0.25, target: str = "point"):
         self.reach = check.number("reach", reach, 0.0, low_open=True)
         self.decision_steps = check.integer("decision_steps", decision_steps, 1)
+        self.target = check.choice("target", target, TARGETS)
         self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
         self.reset()
 
@@ -93,13 +102,20 @@ class GoalFollower:
 
     def _plan(self) -> list[np.ndarray]:
         """Waypoints (every third cell, and the last) of a shortest path to the reached cell
-        nearest the goal."""
+        (with ``target="frontier"``, frontier cell) nearest the goal."""
         start = self.map.cell(self._pose)
         target = self.map.cell(self.goal)
         window = int(np.ceil(1.5 * self.reach / self.map.resolution)) + 2
-        parent, reached = breadth_first(start, ~self.map.blocked(), lambda cell: cell == target, window)
+        blocked = self.map.blocked()
+        stop = (lambda cell: cell == target) if self.target == "point" else None
+        parent, reached = breadth_first(start, ~blocked, stop, window)
         if reached is None:
             cells = np.array(list(parent))
+            if self.target == "frontier":
+                frontier = self.map.frontier(blocked)[cells[:, 0], cells[:, 1]]
+                far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
+                if np.any(frontier & far):
+                    cells = cells[frontier & far]
             d2 = ((cells - np.array(target)) ** 2).sum(axis=1)
             reached = tuple(int(v) for v in cells[int(np.argmin(d2))])  # first reached among the nearest
         return self.map.centres(path_to(parent, reached)[2::3] + [reached] if reached != start else [])
@@ -139,10 +155,10 @@ class GoalActions(gym.Wrapper):
     ----------
     env : a ScoutSLAM-v0 environment (unflattened) whose observation holds ``FOLLOWER_KEYS``.
     policy_keys : the observation keys the policy sees (default: all but ``FOLLOWER_KEYS``).
-    reach, decision_steps : ``GoalFollower``'s.
+    reach, decision_steps, target : ``GoalFollower``'s.
     """
 
-    def __init__(self, env, policy_keys=None, reach: float = 8.0, decision_steps: int = 25):
+    def __init__(self, env, policy_keys=None, reach: float = 8.0, decision_steps: int = 25, target: str = "point"):
         super().__init__(env)
         inner = env.observation_space
         if not isinstance(inner, spaces.Dict) or any(k not in inner.spaces for k in FOLLOWER_KEYS):
@@ -152,7 +168,7 @@ class GoalActions(gym.Wrapper):
         if unknown or not keys:
             raise ValueError(f"policy_keys={keys!r}: choose from the environment's keys {tuple(inner.spaces)}")
         self.policy_keys = keys
-        self.follower = GoalFollower(reach=reach, decision_steps=decision_steps)
+        self.follower = GoalFollower(reach=reach, decision_steps=decision_steps, target=target)
         self.observation_space = spaces.Dict({k: inner.spaces[k] for k in keys})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._info: dict = {}

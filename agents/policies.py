@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.evidence_grid import FREE, UNKNOWN, EvidenceGrid, breadth_first, path_to
+from agents.evidence_grid import FREE, EvidenceGrid, breadth_first, path_to
 from slam_gym.angles import wrap_angle
 
 
@@ -182,10 +182,9 @@ class FrontierExplorer:
         self.fallback = RandomWalk(seed=seed)
 
     def _plan(self, pose: np.ndarray) -> list[np.ndarray]:
-        from scipy import ndimage
-
-        free = (self.map.grid == FREE) & ~self.map.blocked()
-        frontier = free & ndimage.binary_dilation(self.map.grid == UNKNOWN)
+        blocked = self.map.blocked()
+        free = (self.map.grid == FREE) & ~blocked
+        frontier = self.map.frontier(blocked)
         start = self.map.cell(pose)
         min_cells = int(0.6 / self.resolution)
         parent, goal = breadth_first(start, free, lambda cell: frontier[cell] and abs(cell[0] - start[0])

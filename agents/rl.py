@@ -56,8 +56,10 @@ POLICY_TYPES = ("multi", "mlp")
 # ["decision_steps"] steps it picks a point on its map and a planner drives there
 # (``agents.goal_actions``, as in Active Neural SLAM).
 ACTION_MODES = ("goal", "wheels")
-GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25}
-EVAL_SEEDS = (100_000, 100_001, 100_002)  # held out: training seeds its environments with seed .. seed + n_envs - 1
+GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point"}
+# Held out (training seeds its environments with seed .. seed + n_envs - 1); five per layout, as
+# coverage on random buildings varies from seed to seed by about 0.15.
+EVAL_SEEDS = tuple(range(100_000, 100_005))
 # Environment settings of the recipe under any --config: random buildings; a local map with a
 # view 4 times coarser (38 m across), so that a frontier beyond the fine crop is in sight; a
 # wall contact costing about what three steps of average exploration earn.
@@ -110,13 +112,13 @@ def env_kwargs_for(policy_type: str, keys=LOCAL_MAP_KEYS, config: dict | None = 
     return kwargs
 
 
-def make_env(env_kwargs: dict, actions: str = "wheels", policy_keys=None, **overrides):
+def make_env(env_kwargs: dict, actions: str = "wheels", policy_keys=None, goal: dict | None = None, **overrides):
     """One environment of a model: ``ScoutSLAM-v0`` with ``env_kwargs`` and ``overrides``, wrapped
-    in ``GoalActions`` (seeing ``policy_keys``) for goal actions."""
+    in ``GoalActions`` (seeing ``policy_keys``, with ``goal`` over ``GOAL_SETTINGS``) for goal actions."""
     import gymnasium as gym
 
     env = gym.make(ENV_ID, **{**env_kwargs, **overrides})
-    return goal_actions(env, policy_keys) if actions == "goal" else env
+    return goal_actions(env, policy_keys, goal) if actions == "goal" else env
 
 
 def _policy_class(policy_type: str):
@@ -128,7 +130,7 @@ def _policy_class(policy_type: str):
 def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str = "multi", keys=LOCAL_MAP_KEYS,
           config: dict | None = None, max_episode_steps: int = 1000, eval_every: int = 50_000,
           checkpoint_every: int = 50_000, resume: bool = False, actions: str | None = None,
-          minutes: float | None = None, rollout_steps: int | None = None) -> dict:
+          minutes: float | None = None, rollout_steps: int | None = None, goal: dict | None = None) -> dict:
     """Train PPO for ``timesteps`` environment steps in all (the recipe in the module docstring);
     write ``out/ppo_model.pt`` and ``.json`` atomically; return a summary. ``config``: env keywords
     (over ``TRAIN_CONFIG``); ``actions``: one of ``ACTION_MODES`` (None: ``"goal"`` for the
@@ -137,7 +139,8 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     of several). ``minutes``: a wall-clock budget; the run also ends (saving as at the end) once
     this much time has passed since it started. The run ends at the first PPO update after either
     budget. ``rollout_steps``: PPO steps per environment between updates (the recipe's
-    ``n_steps`` unless given; smaller for a quick try)."""
+    ``n_steps`` unless given; smaller for a quick try). ``goal``: goal-follower settings over
+    ``GOAL_SETTINGS`` (``GoalFollower``'s ``reach``, ``decision_steps``, ``target``)."""
     _require_sb3()
     import torch
     from stable_baselines3 import PPO
@@ -156,7 +159,11 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     config = {**TRAIN_CONFIG, **(config or {})}
     kwargs = env_kwargs_for(policy_type, keys, config, actions)
     policy_keys = tuple(keys) if actions == "goal" else None
-    probe = make_env(kwargs, actions, policy_keys)  # validate the configuration before starting workers
+    unknown = sorted(set(goal or {}) - set(GOAL_SETTINGS))
+    if unknown:
+        raise ValueError(f"goal settings {unknown}: choose from {sorted(GOAL_SETTINGS)}")
+    goal = {**GOAL_SETTINGS, **(goal or {})}
+    probe = make_env(kwargs, actions, policy_keys, goal)  # validate the configuration before starting workers
     if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
         raise ValueError("local_map_size must be at least 36 for the CNN (NatureCNN's 8x8, 4x4, 3x3 strides)")
     probe.close()
@@ -174,7 +181,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
                        wrapper_class=goal_actions if actions == "goal" else None,
-                       wrapper_kwargs={"policy_keys": policy_keys} if actions == "goal" else None,
+                       wrapper_kwargs={"policy_keys": policy_keys, "goal": goal} if actions == "goal" else None,
                        monitor_dir=os.path.join(out, "monitor"),
                        monitor_kwargs={"info_keywords": ("coverage",), "override_existing": not resume},
                        vec_env_kwargs={"start_method": "spawn"} if n_envs > 1 else None)
@@ -199,9 +206,9 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     model.set_logger(configure(out, formats))
     meta = {"env_kwargs": json_native(kwargs), "observation_order": sorted(kwargs["observation_keys"]),
             "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": ppo_settings, "actions": actions,
-            **({"goal": GOAL_SETTINGS, "policy_keys": list(policy_keys)} if actions == "goal" else {}),
+            **({"goal": goal, "policy_keys": list(policy_keys)} if actions == "goal" else {}),
             "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs,
-            "eval_every": eval_every,
+            "eval_every": eval_every, "validation_seeds": list(EVAL_SEEDS),
             **({"minutes": minutes} if minutes is not None else {})}
     callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta, timesteps, resumed_at,
                          None if minutes is None else 60.0 * minutes)
@@ -266,12 +273,12 @@ def save_policy(policy, path: str, meta: dict) -> None:
     write_json(path[:-3] + ".json", meta)
 
 
-def goal_actions(env, policy_keys):
-    """``env`` wrapped in ``GoalActions`` with the recipe's ``GOAL_SETTINGS``, the network seeing
-    ``policy_keys`` (module level: ``make_vec_env``'s spawned workers import it)."""
+def goal_actions(env, policy_keys, goal: dict | None = None):
+    """``env`` wrapped in ``GoalActions`` with ``goal`` over the recipe's ``GOAL_SETTINGS``, the
+    network seeing ``policy_keys`` (module level: ``make_vec_env``'s spawned workers import it)."""
     from agents.goal_actions import GoalActions
 
-    return GoalActions(env, policy_keys, **GOAL_SETTINGS)
+    return GoalActions(env, policy_keys, **{**GOAL_SETTINGS, **(goal or {})})
 
 
 def _save_checkpoint(model, path: str, env_steps: int, meta: dict) -> None:
@@ -301,8 +308,10 @@ def _callback(*args):
 
         def _on_training_start(self) -> None:
             self.started = time.perf_counter()
-            self.next_eval = self.env_steps + self.eval_every if self.eval_every else None
-            self.next_checkpoint = self.env_steps + self.checkpoint_every if self.checkpoint_every else None
+            # multiples of the period, a resumed run's included (it resumes between two)
+            self.next_eval = _next_multiple(self.env_steps, self.eval_every) if self.eval_every else None
+            self.next_checkpoint = (_next_multiple(self.env_steps, self.checkpoint_every) if self.checkpoint_every
+                                    else None)
 
         def _on_step(self) -> bool:
             self.env_steps += sum(int(info.get("decision_steps", 1)) for info in self.locals["infos"])
@@ -327,7 +336,8 @@ def _callback(*args):
             for layout in ("office", "random"):
                 for seed in EVAL_SEEDS:
                     coverage = rollout_coverage(self.model.policy, self.env_kwargs, layout, seed, self.max_steps,
-                                                self.meta["actions"], self.meta.get("policy_keys"))
+                                                self.meta["actions"], self.meta.get("policy_keys"),
+                                                self.meta.get("goal"))
                     rows.append({"timesteps": self.env_steps, "layout": layout, "seed": seed,
                                  "coverage": coverage})
             new = not os.path.isfile(path)
@@ -364,9 +374,9 @@ def _best_so_far(path: str) -> float:
 
 
 def rollout_coverage(policy, env_kwargs: dict, layout: str, seed: int, max_steps: int, actions: str = "wheels",
-                     policy_keys=None) -> float:
+                     policy_keys=None, goal: dict | None = None) -> float:
     """Final coverage of one deterministic episode of ``policy`` (an SB3 policy)."""
-    env = make_env(env_kwargs, actions, policy_keys, layout=layout, max_episode_steps=max_steps)
+    env = make_env(env_kwargs, actions, policy_keys, goal, layout=layout, max_episode_steps=max_steps)
     obs, info = env.reset(seed=seed)
     for _ in range(max_steps):
         action, _ = policy.predict(obs, deterministic=True)
@@ -515,7 +525,8 @@ class PPOPolicy:
                 raise ValueError(f"ppo:{path}: {meta_path} has goal actions but no policy_keys")
             settings = meta.get("goal", GOAL_SETTINGS)
             try:
-                self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"])
+                self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"],
+                                             target=settings.get("target", "point"))
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"ppo:{path}: {meta_path} has no valid goal settings ({exc!r})") from None
         keys = list(kwargs["observation_keys"])

@@ -227,6 +227,8 @@ def _policies(folder):
     table = re.sub(r"ppo:\S*?/agents/models/", "ppo:agents/models/", (folder / "summary.md").read_text())
     minutes = f" --minutes {train['minutes']:g}" if "minutes" in train else ""
     every = f" --eval-every {train['eval_every']}" if "eval_every" in train else ""
+    target = train.get("goal", {}).get("target", "point")
+    every += f" --goal-target {target}" if target != "point" else ""
     selected = (f", saved {train['selected_after_seconds'] / 60:.0f} min into the run"
                 if "selected_after_seconds" in train else "")
     return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "

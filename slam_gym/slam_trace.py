@@ -278,7 +278,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
 
     ``summary``: ``steps``, ``n_features`` (confirmed, at the end), ``lost_steps`` and ``losses`` (steps the
     filter believed itself lost, and how many times it lost track), ``relocations``, ``ms_per_step``,
-    ``features_merged`` (duplicates merged) and, with candidates, ``candidates_promoted`` /
+    ``features_merged`` (duplicates merged), ``noise_scale`` (the learnt scale of the sensor noise's
+    variance at the end, ``NoiseAdaptationConfig``) and, with candidates, ``candidates_promoted`` /
     ``_merged`` / ``_dropped`` (``slam.candidates``);
     with ground truth also ``map_error`` (m, RMS over the confirmed features born from true ones),
     ``n_duplicate_features``, ``wrong_pairings_percent``, ``pose_error_mean`` / ``_max`` /
@@ -324,7 +325,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     summary = {"steps": len(trace.steps), "n_features": int(report.feature_confirmed.sum()) if trace.steps else 0,
                "lost_steps": int(lost_steps), "losses": int(losses), "relocations": int(relocations),
                "ms_per_step": 1e3 * elapsed / max(len(trace.steps), 1),
-               "features_merged": 0 if slam.merger is None else slam.merger.n_merged}
+               "features_merged": 0 if slam.merger is None else slam.merger.n_merged,
+               "noise_scale": slam.noise.scale}
     if slam.candidates is not None:
         summary.update(candidates_promoted=slam.candidates.n_promoted, candidates_merged=slam.candidates.n_merged,
                        candidates_dropped=slam.candidates.n_dropped)

@@ -101,11 +101,15 @@ def test_training_on_spawned_environments_from_the_command_line(tmp_path, action
 
     done = subprocess.run([sys.executable, "-m", "agents", "train", "--timesteps", "256", "--envs", "2",
                            "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64]",
-                           "--actions", actions, "--rollout-steps", "8", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                           "--actions", actions, "--rollout-steps", "8", "--out", str(tmp_path)]
+                          + (["--goal-target", "frontier"] if actions == "goal" else []),
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "ppo_model.pt").is_file() and (tmp_path / "ppo_model.json").is_file()
     settings = json.loads((tmp_path / "ppo_model.json").read_text())
     assert settings["actions"] == actions and settings["env_steps"] >= 256
+    if actions == "goal":
+        assert settings["goal"]["target"] == "frontier"
 
 
 def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
@@ -116,7 +120,8 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
 
     out = tmp_path / "ppo"
     fast = ["--envs", "1", "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64],layout=random",
-            "--eval-every", "512", "--checkpoint-every", "512", "--rollout-steps", "8", "--out", str(out)]
+            "--eval-every", "512", "--checkpoint-every", "512", "--rollout-steps", "8", "--goal-target", "frontier",
+            "--out", str(out)]
     assert main(["train", "--timesteps", "512"] + fast) == 0
     assert not [p for p in os.listdir(out) if p.startswith(".")]  # no half-written temp file
     for name in ("ppo_model.pt", "ppo_model.json", "best_model.pt", "checkpoint.pt", "eval.csv", "progress.csv",
@@ -150,9 +155,10 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     from agents.evaluation import run_episode
     from agents.rl import rollout_coverage
 
-    assert policy.actions == "goal"
+    assert policy.actions == "goal" and policy.follower.target == "frontier"
     stepwise = run_episode(f"ppo:{out / 'ppo_model.pt'}", "random", 7, {}, max_steps=64)[0]["coverage"]
-    assert stepwise == rollout_coverage(policy.policy, policy.env_kwargs, "random", 7, 64, "goal", policy.policy_keys)
+    assert stepwise == rollout_coverage(policy.policy, policy.env_kwargs, "random", 7, 64, "goal", policy.policy_keys,
+                                        policy.meta["goal"])
 
 
 class _Payload:
@@ -270,3 +276,14 @@ def test_resuming_needs_the_action_mode_the_checkpoint_was_trained_with(tmp_path
         main(args + ["--resume", "--timesteps", "512"])
     assert main(args + ["--resume", "--timesteps", "512", "--actions", "wheels"]) == 0
     assert json.loads((out / "ppo_model.json").read_text())["env_steps"] == 512
+
+
+def test_unknown_or_bad_goal_settings_are_refused_before_training(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from agents import rl
+
+    with pytest.raises(ValueError, match="goal settings"):
+        rl.train(64, 0, str(tmp_path / "a"), n_envs=1, goal={"radius": 2.0})
+    with pytest.raises(ValueError, match="target"):
+        rl.train(64, 0, str(tmp_path / "b"), n_envs=1, goal={"target": "nearest"})
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

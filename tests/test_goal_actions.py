@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import slam_gym  # noqa: F401
-from agents.goal_actions import FOLLOWER_KEYS, GoalActions, GoalFollower
+from agents.evidence_grid import FREE, OCCUPIED, UNKNOWN
+from agents.goal_actions import FOLLOWER_KEYS, MIN_FRONTIER_DISTANCE, GoalActions, GoalFollower
 
 KEYS = ("local_map", "odometry", "pose_uncertainty") + FOLLOWER_KEYS
 FAST = {"camera_shape": (36, 64)}
@@ -95,8 +96,50 @@ def test_bad_goal_settings_and_actions_are_value_errors():
     with pytest.raises(ValueError, match="policy_keys"):
         GoalActions(gym.make("ScoutSLAM-v0", observation_keys=KEYS, **FAST), policy_keys=("camera",))
     for kwargs, name in (({"reach": -1.0}, "reach"), ({"reach": float("nan")}, "reach"),
-                         ({"decision_steps": 0}, "decision_steps"), ({"decision_steps": 2.5}, "decision_steps")):
+                         ({"decision_steps": 0}, "decision_steps"), ({"decision_steps": 2.5}, "decision_steps"),
+                         ({"target": "nearest"}, "target")):
         with pytest.raises(ValueError, match=name):
             GoalFollower(**kwargs)
     with pytest.raises(ValueError, match="observe"):
         GoalFollower().set_goal([0.0, 0.0])
+
+
+def _room_follower(target):
+    """A follower at (0, 0) heading +x whose grid holds a seen room 4 m square (walls all round
+    but a doorway in the north wall) and nothing seen beyond it."""
+    follower = GoalFollower(target=target)
+    follower.observe({"pose_estimate": np.zeros(3), "ranges": np.full(32, 0.1)})  # sets the grid's origin
+    grid = follower.map
+    grid.grid[:] = UNKNOWN
+    r0, c0 = grid.cell((-2.0, -2.0))
+    r1, c1 = grid.cell((2.0, 2.0))
+    grid.grid[r0:r1 + 1, c0:c1 + 1] = OCCUPIED
+    grid.grid[r0 + 1:r1, c0 + 1:c1] = FREE
+    door = grid.cell((0.0, 2.0))
+    grid.grid[door[0], door[1] - 3:door[1] + 4] = FREE
+    return follower, door
+
+
+def test_a_frontier_target_ends_the_path_where_something_is_unseen():
+    """With ``target="frontier"`` a goal inside the seen room (1.5 m ahead) is replaced by the
+    frontier nearest it, the doorway's cells next to the unseen corridor, at least
+    ``MIN_FRONTIER_DISTANCE`` away; with ``target="point"`` the path ends at the goal itself."""
+    goal = [1.5 / 8.0, 0.0]
+    point, _ = _room_follower("point")
+    point.set_goal(goal)
+    assert np.hypot(*(point.path[-1] - [1.5, 0.0])) < 0.2
+    frontier, door = _room_follower("frontier")
+    frontier.set_goal(goal)
+    end = frontier.map.cell(frontier.path[-1])
+    assert frontier.map.frontier()[end], end
+    assert abs(end[0] - door[0]) <= 2 and abs(end[1] - door[1]) <= 3  # at the doorway
+    assert np.hypot(*frontier.path[-1]) >= MIN_FRONTIER_DISTANCE
+
+
+def test_a_frontier_target_with_no_frontier_in_reach_drives_to_the_point():
+    """A grid seen all round (no unknown cell in the window) leaves no frontier: the goal point itself."""
+    follower, _ = _room_follower("frontier")
+    follower.map.grid[follower.map.grid == UNKNOWN] = FREE
+    follower.set_goal([1.5 / 8.0, 0.0])
+    assert not follower.map.frontier().any()
+    assert np.hypot(*(follower.path[-1] - [1.5, 0.0])) < 0.2

@@ -137,7 +137,7 @@ def test_every_config_dataclass_documents_its_fields():
     classes = [WorldConfig, RobotConfig, FeatureSensorConfig, RingCameraConfig, SlamConfig, EnvConfig, Configs,
                AppearanceSLAMConfig, PlaceRecognizerConfig]
     classes += [getattr(slam_config, n) for n in ("SensorModel", "GateConfig", "ClutterConfig", "MemoryConfig",
-                                                  "KidnapConfig", "RelocationConfig", "SlipConfig",
+                                                  "KidnapConfig", "RelocationConfig", "SlipConfig", "NoiseAdaptationConfig",
                                                   "FeatureSLAMConfig")]
     for cls in classes:
         doc = cls.__doc__ or ""

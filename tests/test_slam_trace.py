@@ -236,7 +236,7 @@ def test_a_log_with_its_own_noise_per_observation_and_no_ground_truth_replays_as
     result = replay(loaded)
     np.testing.assert_array_equal(result.poses, np.array(direct))
     assert set(result.summary) == {"steps", "n_features", "lost_steps", "losses", "relocations", "ms_per_step",
-                                   "features_merged", "candidates_promoted", "candidates_merged",
+                                   "features_merged", "noise_scale", "candidates_promoted", "candidates_merged",
                                    "candidates_dropped"}
     # a noise that is not a covariance is refused, naming the step
     loaded.steps[7].R = -loaded.steps[7].R

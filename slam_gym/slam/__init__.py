@@ -9,7 +9,8 @@ environment calls once per step; the modules below it can be used on their own:
   against the filter's map; ``bars``, ``memory``, ``feature_table``: per-feature bookkeeping;
   ``kidnap``: kidnap detection; ``relocation``: guess-and-proof relocation;
   ``relocation_session``: its state while tracking and while lost; ``slip``: wheel slip;
-  ``geometry``: the range-bearing observation model.
+  ``noise_adaptation``: the learnt scale of the sensor noise; ``geometry``: the range-bearing
+  observation model.
 
 The configurations import nothing heavy; ``FeatureSLAM`` and ``StepReport`` are imported on first
 use (the filter's modules load scipy.stats).
@@ -18,7 +19,7 @@ use (the filter's modules load scipy.stats).
 from importlib import import_module
 
 from .config import (ASSOCIATIONS, ESTIMATORS, ClutterConfig, FeatureSLAMConfig, GateConfig, KidnapConfig,
-                     MemoryConfig, RelocationConfig, SensorModel, SlipConfig)
+                     MemoryConfig, NoiseAdaptationConfig, RelocationConfig, SensorModel, SlipConfig)
 
 _LAZY = {"FeatureSLAM": ".feature_slam", "StepReport": ".report"}
 
@@ -31,6 +32,7 @@ __all__ = [
     "GateConfig",
     "KidnapConfig",
     "MemoryConfig",
+    "NoiseAdaptationConfig",
     "RelocationConfig",
     "SensorModel",
     "SlipConfig",

@@ -5,7 +5,8 @@ choice tuples of the SLAM modes).
 association gates (``GateConfig``), clutter removal (``ClutterConfig``), delayed initialisation
 (``CandidateConfig``), duplicate merging (``MergeConfig``), feature memory
 (``MemoryConfig``, first paper sec. IV), kidnap detection (``KidnapConfig``), guess-and-proof
-relocation (``RelocationConfig``, sec. III-C) and wheel slip (``SlipConfig``). Every group can be
+relocation (``RelocationConfig``, sec. III-C), wheel slip (``SlipConfig``) and the learnt scale
+of the sensor noise (``NoiseAdaptationConfig``). Every group can be
 given as an instance or as a dict of its fields; a bad value raises ``ValueError`` naming the
 field and what is allowed.
 
@@ -399,6 +400,38 @@ class SlipConfig:
         number("slip.bump_lever", self.bump_lever, 0.0)
 
 
+@dataclass(frozen=True)
+class NoiseAdaptationConfig:
+    """Learning the scale of the sensor noise the filter is given (``noise_adaptation.py``).
+
+    A filter told a sensor noise smaller than the real one fails its gates on good pairings and
+    maps the same landmark again and again; told a larger one, it only gates loosely. The
+    filter therefore scales the given ``R`` by a factor it estimates from its own pairings
+    (covariance matching on the median normalised innovation), never below 1.
+
+    Parameters
+    ----------
+    window : pairings per estimate; None: ``R`` is used as given.
+    trigger : the factor changes only when an estimate says ``R`` is off by at least this ratio
+        (in variance) up or down: a matched filter keeps exactly the ``R`` it is given.
+    max_scale : the largest factor (in variance).
+    min_noise_share : only pairings whose innovation covariance is mostly sensor noise
+        (det(R) / det(S) at least this) are counted: where the pose or the feature is uncertain
+        (after a bump, a new feature), the distances say little about ``R``.
+    """
+
+    window: int | None = 50
+    trigger: float = 1.5
+    max_scale: float = 16.0
+    min_noise_share: float = 0.25
+
+    def __post_init__(self) -> None:
+        optional_integer("noise.window", self.window, 5)
+        number("noise.min_noise_share", self.min_noise_share, 0.0, 1.0, high_open=True)
+        number("noise.trigger", self.trigger, 1.0, low_open=True)
+        number("noise.max_scale", self.max_scale, 1.0)
+
+
 def overlay_settings(base: dict, changes: dict) -> dict:
     """``base`` settings (a ``FeatureSLAMConfig.from_dict`` dict) with ``changes`` laid over them
     group by group: ``{"sensor": {"max_range": 4}}`` changes that one field of ``base``'s sensor
@@ -420,6 +453,7 @@ _GROUPS = {
     "kidnap": KidnapConfig,
     "relocation": RelocationConfig,
     "slip": SlipConfig,
+    "noise": NoiseAdaptationConfig,
 }
 
 
@@ -433,7 +467,7 @@ class FeatureSLAMConfig:
         "known" (simulator identities, the first paper's baseline).
     sensor : the sensor model the filter assumes; None: the default ``SensorModel()`` standalone,
         and in the environment the model of the simulated feature sensor.
-    gates, clutter, candidates, merge, memory, kidnap, relocation, slip : the groups above
+    gates, clutter, candidates, merge, memory, kidnap, relocation, slip, noise : the groups above
         (instances or dicts).
     initial_pose_std : SD (x, y, theta) of the start pose; zeros define the map frame by it.
     first_estimate_jacobians : linearise at first estimates (FEJ-EKF, ``FeatureEKF``): keeps the
@@ -447,7 +481,8 @@ class FeatureSLAMConfig:
     the bar noise the unary test); the mechanisms that serve the Scout, each on by default, are
     switched off by ``slip.bump_share=None`` (the bumper model), ``slip.gain=None`` (the wheel-slip
     monitor), ``kidnap.recovery_sigma=None`` (the second look at a suspicious scan) and
-    ``relocation.enabled=False`` (kidnap detection and relocation).
+    ``relocation.enabled=False`` (kidnap detection and relocation); ``noise.window=None`` makes
+    the filter use the sensor noise exactly as given.
     """
 
     association: str = "jcbb"
@@ -460,6 +495,7 @@ class FeatureSLAMConfig:
     kidnap: KidnapConfig = field(default_factory=KidnapConfig)
     relocation: RelocationConfig = field(default_factory=RelocationConfig)
     slip: SlipConfig = field(default_factory=SlipConfig)
+    noise: NoiseAdaptationConfig = field(default_factory=NoiseAdaptationConfig)
     initial_pose_std: tuple = (0.0, 0.0, 0.0)
     first_estimate_jacobians: bool = True
     joseph: bool = False

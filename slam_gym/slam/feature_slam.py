@@ -48,6 +48,10 @@ Choices the papers leave open, written down here:
   noise of a travel that may not have happened (``slip.bumped_covariance``). Beyond that, the
   motion noise grows with the share of the encoders' travel the scans say did not happen
   (``slip.SlipMonitor``).
+- A sensor noise given too small (a real robot's noise calibrated on other runs): the filter
+  scales the ``R`` it is given by a factor it learns from its own pairings, never below 1
+  (``noise_adaptation.py``, ``NoiseAdaptationConfig``; ``FeatureSLAM.noise.scale``). Told the
+  right noise, it keeps exactly that ``R``.
 - Encoder outliers: a scan that would count as kidnap evidence is associated once more with this
   step's process noise widened to ``KidnapConfig.recovery_sigma`` SD (``_second_look``). A turn
   reading 4 SD off (for Gaussian noise, one step in 16,000) fails every individual gate; without the
@@ -71,6 +75,7 @@ from .ekf import FeatureEKF
 from .feature_table import FeatureTable
 from .geometry import range_bearing
 from .kidnap import KidnapDetector
+from .noise_adaptation import SensorNoiseScale
 from . import kidnap_evidence, map_maintenance
 from .relocation_session import RelocationSession
 from .report import StepReport
@@ -95,7 +100,8 @@ class FeatureSLAM:
     Attributes after ``reset``: ``ekf`` (``FeatureEKF``: pose and feature estimates), ``table``
     (``FeatureTable``: handles, bars and memory of each feature, index-aligned with the EKF's),
     ``relocation`` (``RelocationSession``), ``detector`` (``KidnapDetector``), ``slip``
-    (``SlipMonitor`` or None), ``lost`` (the filter believes it lost track), ``t`` (steps).
+    (``SlipMonitor`` or None), ``noise`` (``SensorNoiseScale``: the learnt scale of ``R``),
+    ``lost`` (the filter believes it lost track), ``t`` (steps).
     """
 
     def __init__(self, config: FeatureSLAMConfig | None = None, rng: np.random.Generator | None = None):
@@ -117,6 +123,7 @@ class FeatureSLAM:
         self.detector = KidnapDetector(c.kidnap)
         self.relocation = RelocationSession(c.relocation, self.sensor, identified=c.association == "known")
         self.slip = None if c.slip.gain is None else SlipMonitor(c.slip)
+        self.noise = SensorNoiseScale(c.noise, c.gates.individual_confidence)
         # Ground-truth ids settle what these two decide from evidence: not used with "known".
         by_evidence = c.association != "known"
         self.candidates = CandidateList(c.candidates) if by_evidence and c.candidates.sightings is not None else None
@@ -150,7 +157,8 @@ class FeatureSLAM:
             length (m)], or None for point landmarks (every observation then reads as a bar of
             length 0: no angle, a length that always agrees; ``SensorModel.bar_min_length``).
         R : the sensor noise of [range, bearing]: (2, 2) for every observation, or (m, 2, 2) one
-            per observation; symmetric positive definite.
+            per observation; symmetric positive definite. The filter uses it times
+            ``noise.scale`` (1 unless its pairings show it too small; ``NoiseAdaptationConfig``).
         known_ids : (m,) the observations' true feature ids (-1 clutter) for
             ``association="known"``; ignored otherwise.
         bumped : the bumper was pressed during the step (``SlipConfig.bump_share``).
@@ -163,6 +171,7 @@ class FeatureSLAM:
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
+        R = self.noise.scaled(R)
         self.t += 1
         self._merged = 0
         if c.slip.bump_share is not None:
@@ -376,6 +385,7 @@ class FeatureSLAM:
         candidates (``map_maintenance``), forget and add new features."""
         assoc = scan.assoc
         paired = assoc >= 0
+        self.noise.observe(scan.pair_d2, scan.pair_noise_share)
         if self.candidates is not None:
             ambiguous, distinct = map_maintenance.ambiguous_observations(scan, self.n_features)
         nis, n_paired = self._update(z, attrs, R, scan)

@@ -35,6 +35,9 @@ class ScanAssociation(NamedTuple):
     # gate: neither pairable nor a new feature yet (``candidates``); None: no such test was made
     between_gates: np.ndarray | None = None
     near: np.ndarray | None = None  # (m, n) bool: observation inside feature's new-feature gate
+    pair_d2: np.ndarray | None = None  # (k,) individual distance of each pairing, in observation order
+    # (k,) det(R) / det(S) of each pairing: how much of its innovation covariance is sensor noise
+    pair_noise_share: np.ndarray | None = None
 
 
 def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str, gates: GateConfig,
@@ -56,6 +59,11 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     nu0 = z[:, 0:1] - zhat[:, 0]
     nu1 = wrap_angle(z[:, 1:2] - zhat[:, 1])
     d2 = (b11 * nu0 * nu0 - 2.0 * b01 * nu0 * nu1 + b00 * nu1 * nu1) / det
+
+    def stats(assoc):  # the pairings' distances and noise shares, for ``ScanAssociation``
+        obs = np.flatnonzero(assoc >= 0)
+        det_r = np.broadcast_to(r00 * r11 - r01 * r01, (m, 1))[obs, 0]
+        return d2[obs, assoc[obs]], det_r / np.broadcast_to(det, d2.shape)[obs, assoc[obs]]
     ic_ok = d2 <= chi2_threshold(gates.individual_confidence, 2)
     # The bar test only where the point test passes (a few features of the map).
     gated = np.flatnonzero(ic_ok.any(axis=0))
@@ -69,7 +77,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         ka = known_association(known_ids, true_ids)
         ok = ka >= 0
         ok[ok] = ic_ok[np.flatnonzero(ok), ka[ok]]
-        return ScanAssociation(np.where(ok, ka, -1), (known_ids >= 0) & (ka < 0), pred, None)
+        assoc = np.where(ok, ka, -1)
+        return ScanAssociation(assoc, (known_ids >= 0) & (ka < 0), pred, None, None, None, *stats(assoc))
     near = d2 <= chi2_threshold(gates.new_feature_confidence, 2)
     may_be_new = ~near.any(axis=1)
     between = ~may_be_new & ~compatible.any(axis=1)
@@ -94,7 +103,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
                 assoc[rows] = feats
-                return ScanAssociation(assoc, may_be_new, pred, prepared, between, near)
+                return ScanAssociation(assoc, may_be_new, pred, prepared, between, near, *stats(assoc))
         S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
         # Fewest candidates first: the tree narrows early, so the bound prunes more.
         n_allowed = sub.sum(axis=1)
@@ -114,7 +123,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         a[order] = chosen
     paired = a >= 0
     assoc[rows[paired]] = cand[a[paired]]
-    return ScanAssociation(assoc, may_be_new, pred, None, between, near)
+    return ScanAssociation(assoc, may_be_new, pred, None, between, near, *stats(assoc))
 
 
 def features_in_view(ekf: FeatureEKF, sensor: SensorModel, zhat=None) -> np.ndarray:
