@@ -87,7 +87,6 @@ class EvidenceGrid:
         inflate = max(1, int(round(self.clearance / self.resolution)))
         return ndimage.binary_dilation(self.grid == OCCUPIED, iterations=inflate)
 
-
     def frontier(self, blocked: np.ndarray | None = None) -> np.ndarray:
         """Frontier cells: free, not ``blocked`` (default ``self.blocked()``), and 4-adjacent to an
         unknown cell (Yamauchi 1997)."""

@@ -412,8 +412,9 @@ class NoiseAdaptationConfig:
     Parameters
     ----------
     window : pairings per estimate; None: ``R`` is used as given.
-    trigger : the factor changes only when an estimate says ``R`` is off by at least this ratio
-        (in variance) up or down: a matched filter keeps exactly the ``R`` it is given.
+    trigger : the factor changes only when two estimates in a row say the innovation covariance
+        is off by at least this ratio up or down: a matched filter keeps the ``R`` it is given
+        but for short spells (a wall contact, a slip the motion model misses).
     max_scale : the largest factor (in variance).
     min_noise_share : only pairings whose innovation covariance is mostly sensor noise
         (det(R) / det(S) at least this) are counted: where the pose or the feature is uncertain

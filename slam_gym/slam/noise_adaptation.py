@@ -10,13 +10,15 @@ chi-square(2), and the median of the truncated distances is
 
     m(k) = -2 k ln(1 - F(g / k) / 2),   F(x) = 1 - exp(-x / 2),
 
-which grows with k (``truncated_median``). Every ``window`` pairings of trusted scans, the
-filter solves m(k) = the observed median for k; when two estimates in a row are at least
-``trigger`` (or at most 1 / ``trigger`` while lambda > 1), it sets lambda <- clip(lambda k', 1,
-max_scale), k' their geometric mean. Scaling R alone
-is an approximation when H P H^T is not small against R; lambda never falls below 1, so the
-filter never becomes more confident than the noise it is given. The median is robust to the
-few wrong pairings a scan may hold.
+which grows with k (``truncated_median``). Every ``window`` pairings of trusted scans whose
+innovation covariance is mostly sensor noise (det(lambda R) / det(S) >= ``min_noise_share``),
+the filter solves m(k) = the observed median for k. When two estimates in a row are at least
+``trigger`` (or at most 1 / ``trigger`` while lambda > 1), with k' their geometric mean and s
+the median noise share, lambda R is off by about r = 1 + (k' - 1) / s if A = H P H^T is right,
+and lambda <- clip(lambda sqrt(r), 1, max_scale): half that step in log, since A grows with R
+in turn and a full step overshoots. lambda never falls below 1, so the filter never becomes
+more confident than the noise it is given. The median is robust to the few wrong pairings a
+scan may hold.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class SensorNoiseScale:
             # S = A + lambda R grew by k; with A right, lambda R grew by 1 + (k - 1) / share.
             # Half that step (in log): A grows with R in turn, and a full step overshoots.
             k_s = math.sqrt(k * self._last[1])
-            step = math.sqrt(max(1.0 + (k_s - 1.0) / share, 1e-6))
+            step = math.sqrt(max(1.0 + (k_s - 1.0) / max(share, 1e-3), 1e-6))
             self.scale = float(np.clip(self.scale * step, 1.0, c.max_scale))
             self._last = None
         else:
