@@ -51,7 +51,8 @@ Choices the papers leave open, written down here:
 - A sensor noise given too small (a real robot's noise calibrated on other runs): the filter
   scales the ``R`` it is given by a factor it learns from its own pairings, never below 1
   (``noise_adaptation.py``, ``NoiseAdaptationConfig``; ``FeatureSLAM.noise.scale``). Told the
-  right noise, it keeps exactly that ``R``.
+  right noise, it keeps that ``R`` but for short spells (a wall contact, a slip the motion model
+  misses).
 - Encoder outliers: a scan that would count as kidnap evidence is associated once more with this
   step's process noise widened to ``KidnapConfig.recovery_sigma`` SD (``_second_look``). A turn
   reading 4 SD off (for Gaussian noise, one step in 16,000) fails every individual gate; without the

@@ -59,11 +59,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     nu0 = z[:, 0:1] - zhat[:, 0]
     nu1 = wrap_angle(z[:, 1:2] - zhat[:, 1])
     d2 = (b11 * nu0 * nu0 - 2.0 * b01 * nu0 * nu1 + b00 * nu1 * nu1) / det
-
-    def stats(assoc):  # the pairings' distances and noise shares, for ``ScanAssociation``
-        obs = np.flatnonzero(assoc >= 0)
-        det_r = np.broadcast_to(r00 * r11 - r01 * r01, (m, 1))[obs, 0]
-        return d2[obs, assoc[obs]], det_r / np.broadcast_to(det, d2.shape)[obs, assoc[obs]]
+    det_r = r00 * r11 - r01 * r01  # a float, or (m, 1) with one R per observation
     ic_ok = d2 <= chi2_threshold(gates.individual_confidence, 2)
     # The bar test only where the point test passes (a few features of the map).
     gated = np.flatnonzero(ic_ok.any(axis=0))
@@ -78,7 +74,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         ok = ka >= 0
         ok[ok] = ic_ok[np.flatnonzero(ok), ka[ok]]
         assoc = np.where(ok, ka, -1)
-        return ScanAssociation(assoc, (known_ids >= 0) & (ka < 0), pred, None, None, None, *stats(assoc))
+        return ScanAssociation(assoc, (known_ids >= 0) & (ka < 0), pred, None, None, None,
+                               *_pairing_statistics(assoc, d2, det, det_r))
     near = d2 <= chi2_threshold(gates.new_feature_confidence, 2)
     may_be_new = ~near.any(axis=1)
     between = ~may_be_new & ~compatible.any(axis=1)
@@ -103,7 +100,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
                 assoc[rows] = feats
-                return ScanAssociation(assoc, may_be_new, pred, prepared, between, near, *stats(assoc))
+                return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
+                                       *_pairing_statistics(assoc, d2, det, det_r))
         S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
         # Fewest candidates first: the tree narrows early, so the bound prunes more.
         n_allowed = sub.sum(axis=1)
@@ -123,7 +121,17 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         a[order] = chosen
     paired = a >= 0
     assoc[rows[paired]] = cand[a[paired]]
-    return ScanAssociation(assoc, may_be_new, pred, None, between, near, *stats(assoc))
+    return ScanAssociation(assoc, may_be_new, pred, None, between, near,
+                           *_pairing_statistics(assoc, d2, det, det_r))
+
+
+def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:
+    """Per pairing of ``assoc`` (m,): its individual distance (from ``d2`` (m, n)) and
+    det(R) / det(S) (``det_s`` broadcast to (m, n), ``det_r`` to (m, 1))."""
+    obs = np.flatnonzero(assoc >= 0)
+    feats = assoc[obs]
+    share = np.broadcast_to(det_r, (len(assoc), 1))[obs, 0] / np.broadcast_to(det_s, d2.shape)[obs, feats]
+    return d2[obs, feats], share
 
 
 def features_in_view(ekf: FeatureEKF, sensor: SensorModel, zhat=None) -> np.ndarray:
