@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import chi2
 
 from references import exhaustive_jc
-from slam_gym.slam.association import (binary_d2, chi2_threshold, drop_ambiguous, individual_d2, individual_test,
+from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, individual_d2, individual_test,
                                        joint_d2, known_association, nearest_neighbour, point_distance_var, unary_test)
 from slam_gym.slam.jcbb import jcbb
 from slam_gym.slam.ekf import FeatureEKF
@@ -224,3 +224,58 @@ def test_known_association():
 
 def test_chi2_threshold():
     assert chi2_threshold(0.95, 2) == pytest.approx(5.991, abs=1e-3)
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_chance_fits_is_the_expected_number_of_uniform_detections_inside_the_joint_gate(k):
+    """Monte Carlo: points uniform at density lambda^k in the 2k-dimensional innovation space;
+    the share inside nu^T S^-1 nu <= gamma times the box's volume is the gate's volume."""
+    rng = np.random.default_rng(k)
+    A = rng.normal(size=(2 * k, 2 * k)) * 0.1
+    S = A @ A.T + 0.01 * np.eye(2 * k)
+    gamma = chi2_threshold(0.95, 2 * k)
+    half = np.sqrt(gamma * np.diag(S))  # the ellipsoid's half-extent on each axis
+    pts = rng.uniform(-half, half, size=(400_000, 2 * k))
+    inside = np.einsum("ij,jk,ik->i", pts, np.linalg.inv(S), pts) <= gamma
+    volume = inside.mean() * np.prod(2 * half)
+    density = 0.3
+    expected = density**k * volume
+    assert chance_fits(np.linalg.slogdet(S)[1], k, density, 0.95) == pytest.approx(expected, rel=0.02)
+    assert chance_fits(np.linalg.slogdet(S)[1], k, 0.0, 0.95) == 0.0
+
+
+R_SIM = np.diag([0.02**2, np.radians(1.0) ** 2])  # the simulated feature sensor's noise
+
+
+def _one_feature_map(heading_sd: float) -> FeatureEKF:
+    """A feature 2 m ahead, mapped from a well-known pose whose heading then became uncertain by
+    ``heading_sd`` (a step in wall contact)."""
+    ekf = FeatureEKF(np.zeros(3), np.diag([1e-6, 1e-6, 1e-6]))
+    ekf.add_features(np.array([[2.0, 0.0]]), R_SIM)
+    ekf.predict(np.zeros(3), np.diag([1e-8, 1e-8, heading_sd**2]))
+    return ekf
+
+
+@pytest.mark.parametrize("heading_sd, bearing, clutter_rate, limit, paired", [
+    # A wide gate: one clutter detection a scan in 68 degrees lands in it 6% of the time.
+    (0.4, 0.3, 1.0, 0.02, False),
+    (0.4, 0.3, 1.0, 0.2, True),     # ... taken at a looser limit
+    (0.4, 0.3, 1.0, None, True),    # ... or when chance is not weighed
+    (0.4, 0.3, 0.0, 0.02, True),    # ... or when the sensor has no clutter
+    (0.01, 0.005, 1.0, 0.02, True),  # localised: a tight gate (0.2%), the same sensor
+])
+def test_a_lone_pairing_that_clutter_would_fit_as_well_is_refused(heading_sd, bearing, clutter_rate, limit, paired):
+    import math
+
+    from slam_gym.slam.bars import BarMap
+    from slam_gym.slam.config import GateConfig, SensorModel
+    from slam_gym.slam.scan_association import associate_scan
+
+    ekf = _one_feature_map(heading_sd)
+    bars = BarMap()
+    bars.add(0.0, 0.0, 0.0, 0.0)  # a point landmark: no bar
+    sensor = SensorModel(fov=math.radians(68), clutter_rate=clutter_rate)
+    z = np.array([[2.0, bearing]])
+    scan = associate_scan(ekf, bars, z, np.zeros((1, 2)), R_SIM, "jcbb", GateConfig(chance_limit=limit), sensor)
+    assert scan.assoc[0] == (0 if paired else -1)
+    assert not scan.may_be_new[0]  # refused is not new: it sits in the feature's gate

@@ -68,6 +68,48 @@ def test_a_normal_off_the_body_faces_means_the_body_turns_flush_and_the_heading_
     assert np.isclose(Q_tilt[2, 2], 0.3**2)  # SD: the angle to the nearest face
 
 
+def test_the_heading_share_of_a_contact_is_its_own_setting():
+    Q = np.zeros((3, 3))
+    tilted = np.array([[np.cos(0.3), np.sin(0.3)]])
+    u = [0.0, 0.0, 0.2]
+    _, Q_all = contact_increment(u, Q, tilted, tilted, share=1.0, lever=0.06)
+    _, Q_turn = contact_increment(u, Q, tilted, tilted, share=1.0, lever=0.06, turn_share=0.1)
+    assert np.isclose(Q_all[2, 2], 0.5**2) and np.isclose(Q_turn[2, 2], 0.05**2)
+    assert np.array_equal(Q_all[:2, :2], Q_turn[:2, :2])  # the translation keeps the lever of the turn
+    Qb = bumped_covariance(np.array([0.0, 0.0, 0.2]), Q, share=1.0, lever=0.06, turn_share=0.1)
+    assert np.isclose(Qb[2, 2], 0.02**2)
+
+
+def test_the_simulated_scout_keeps_its_turn_in_wall_contact_within_the_default_heading_noise():
+    """The simulated Scout's turn is its commanded one while it touches a wall (the solver backs
+    the body off instead of stopping the turn, ``robot._slide``): over the contact steps of the
+    wall pusher and the random walk, the heading error of the odometry is about the encoders' own,
+    and the default bumper model (``SlipConfig.bump_turn_share``) covers it."""
+    from agents.policies import RandomWalk, WallPusher
+
+    cfg = SlipConfig()
+    ratios, covered = [], []
+    for seed, policy in ((0, WallPusher(seed=0)), (1, WallPusher(seed=1)), (0, RandomWalk(seed=0))):
+        env = gym.make("ScoutSLAM-v0", observation_keys=("pose_estimate",), max_episode_steps=1500)
+        obs, info = env.reset(seed=seed)
+        base = env.unwrapped
+        before, previous = base.slam_input.true_pose.copy(), np.zeros((0, 2))
+        for _ in range(1500):
+            obs, _, _, _, info = env.step(policy.act(obs, info))
+            step = base.slam_input
+            if len(previous) or len(step.contacts):
+                error = np.angle(np.exp(1j * (step.true_pose[2] - before[2] - step.u[2])))
+                _, Qc = contact_increment(step.u, step.Q, previous, step.contacts, cfg.bump_share, cfg.bump_lever,
+                                          cfg.bump_turn_share)
+                ratios.append(error**2 / step.Q[2, 2])
+                covered.append(abs(error) <= 3.0 * np.sqrt(Qc[2, 2]))
+            before, previous = step.true_pose.copy(), step.contacts
+        env.close()
+    assert len(ratios) > 200
+    assert np.mean(ratios) < 2.0  # about the encoders' noise: contact costs the heading little
+    assert np.mean(covered) >= 0.99
+
+
 @pytest.mark.parametrize("turn_steps", [5, 13, 20])
 def test_dead_reckoning_through_wall_contacts_keeps_to_the_true_path_where_the_encoders_do_not(turn_steps):
     """The real Scout driven at walls at three angles (sliding along one, stuck in a corner): the

@@ -20,6 +20,8 @@ or -1.
 
 from __future__ import annotations
 
+import math
+
 from functools import lru_cache
 
 import numpy as np
@@ -143,6 +145,20 @@ def joint_thresholds(confidence: float, m: int):
 def joint_gates(confidence: float, m: int) -> np.ndarray:
     """(m,) joint-compatibility gates of hypotheses with 1..m pairings (chi-square, 2h dof), read-only."""
     return joint_thresholds(confidence, m)[0]
+
+
+def chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> float:
+    """Expected number of spurious detections that would fit a hypothesis of ``k`` pairings by
+    chance: ``density`` (detections per m rad, uniform in range and bearing) to the power k times
+    the volume of its joint gate, the 2k-dimensional ellipsoid nu^T S^-1 nu <= gamma,
+    pi^k / k! gamma^k sqrt(det S) (the "expected number of false measurements in the validation
+    gate" of the PDA filter, Bar-Shalom & Fortmann 1988, sec. 6.4). ``log_det_S``: log det of the
+    hypothesis' 2k x 2k innovation covariance."""
+    if k == 0 or density <= 0.0:
+        return 0.0
+    gamma = chi2_threshold(confidence, 2 * k)
+    log_v = k * math.log(math.pi) - math.lgamma(k + 1) + k * math.log(gamma) + 0.5 * log_det_S
+    return math.exp(k * math.log(density) + log_v)
 
 
 def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=None) -> np.ndarray:

@@ -43,6 +43,9 @@ class SensorModel:
         then uses the length alone.
     max_range : sensor range (m); the filter expects to see mapped features within 0.9 of it.
     fov : field of view (rad), centred on the heading.
+    clutter_rate : expected spurious detections per scan, spread uniformly over range and bearing
+        (the simulated sensor's model); with ``GateConfig.chance_limit`` it decides which pairings
+        chance explains as well.
     """
 
     sigma_bar_angle: float = math.radians(3.0)
@@ -50,8 +53,10 @@ class SensorModel:
     bar_min_length: float = 0.05
     max_range: float = 3.0
     fov: float = 2.0 * math.pi
+    clutter_rate: float = 0.1
 
     def __post_init__(self) -> None:
+        number("sensor.clutter_rate", self.clutter_rate, 0.0)
         number("sensor.sigma_bar_angle", self.sigma_bar_angle, 0.0, low_open=True)
         number("sensor.sigma_bar_length", self.sigma_bar_length, 0.0, low_open=True)
         number("sensor.bar_min_length", self.bar_min_length, 0.0)
@@ -76,6 +81,12 @@ class GateConfig:
         jamb); None keeps every pairing.
     max_nodes : JCBB search nodes per scan; bounds the worst case, the result is then the best
         hypothesis found.
+    chance_limit : a scan's pairings are refused (all of them left unpaired) when the sensor's
+        clutter (``SensorModel.clutter_rate``, spread uniformly over range and bearing) would put
+        more than this many detections inside their joint gate (``association.chance_fits``).
+        That is a lone pairing in the wide gate of an uncertain pose: through a narrow camera a
+        chance detection would fit it as well, and pairing it would set the heading from noise.
+        Two or more jointly compatible pairings rarely come by chance. None: never refused.
     """
 
     individual_confidence: float = 0.99
@@ -83,6 +94,7 @@ class GateConfig:
     new_feature_confidence: float = 0.99999
     ambiguity_margin: float | None = 4.0
     max_nodes: int = 5_000
+    chance_limit: float | None = 0.02
 
     def __post_init__(self) -> None:
         for name in ("individual_confidence", "joint_confidence", "new_feature_confidence"):
@@ -90,6 +102,8 @@ class GateConfig:
         if self.ambiguity_margin is not None:
             number("gates.ambiguity_margin", self.ambiguity_margin, 0.0, low_open=True)
         integer("gates.max_nodes", self.max_nodes, 1)
+        if self.chance_limit is not None:
+            number("gates.chance_limit", self.chance_limit, 0.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -376,10 +390,20 @@ class SlipConfig:
     bump_share : the bumper model. With the bumper's contact directions (``FeatureSLAM.step``
         ``contacts``) a step in contact loses its travel into the walls and gets noise
         bump_share * (travel removed + bump_lever * (|turn| + misalignment)) in translation and
-        bump_share * (|turn| + misalignment) in heading (``slip.contact_increment``); with only
-        the ``bumped`` flag, translation SD bump_share * (travel + bump_lever * |turn|) and heading
-        SD bump_share * |turn| (``slip.bumped_covariance``). None: the bumper is ignored.
+        bump_turn_share * (|turn| + misalignment) in heading (``slip.contact_increment``); with
+        only the ``bumped`` flag, translation SD bump_share * (travel + bump_lever * |turn|) and
+        heading SD bump_turn_share * |turn| (``slip.bumped_covariance``). None: the bumper is
+        ignored.
     bump_lever : lever (m, the footprint's radius) of a turn against a wall.
+    bump_turn_share : the heading's share of the bumper model; None: ``bump_share``. The default
+        0.1 fits the simulated Scout, whose solver backs the body off a wall rather than stop its
+        turn: in contact its odometry's heading error is the encoders' own (mean squared error
+        over the encoder variance 0.98 on the contact steps of
+        ``tests/test_slam_slip.py::test_the_simulated_scout_keeps_its_turn_in_wall_contact_within_the_default_heading_noise``),
+        and 0.1 leaves a margin of ten times the heading lost there. A wider heading noise is
+        no safer: every step in contact would widen the gates, and in a narrow, cluttered scan
+        chance detections then fit them. 1.0 treats the turn of a step in contact as unknown (a
+        robot that does turn flush with walls).
     """
 
     gain: float | None = 3.0
@@ -388,6 +412,7 @@ class SlipConfig:
     dead_zone: float = 0.2
     bump_share: float | None = 1.0
     bump_lever: float = 0.06
+    bump_turn_share: float | None = 0.1
 
     def __post_init__(self) -> None:
         if self.gain is not None:
@@ -398,6 +423,8 @@ class SlipConfig:
         if self.bump_share is not None:
             number("slip.bump_share", self.bump_share, 0.0, low_open=True)
         number("slip.bump_lever", self.bump_lever, 0.0)
+        if self.bump_turn_share is not None:
+            number("slip.bump_turn_share", self.bump_turn_share, 0.0)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,10 @@ Choices the papers leave open, written down here:
   feature, explained by the map later it is merged, missed or undecided it is dropped. A
   feature seen once is *tentative* (``StepReport.feature_confirmed`` False) and is removed (not
   "forgotten") when ``ClutterConfig`` says it is stale: that is how clutter leaves the map.
+- Chance pairings: a scan whose pairings the sensor's clutter would fit about as well (the
+  expected number of spurious detections in their joint gate above ``GateConfig.chance_limit``)
+  is left unpaired. With a wide pose uncertainty and a narrow, cluttered scan, JCBB's joint test
+  has nothing to hold a lone pairing against, and the update would set the heading from noise.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
   one point (``duplicates.py``, ``MergeConfig``); one scan pairing both proves them two.
@@ -177,9 +181,10 @@ class FeatureSLAM:
         self._merged = 0
         if c.slip.bump_share is not None:
             if contacts is not None and (len(contacts) or len(self._contacts)):
-                u, Q = contact_increment(u, Q, self._contacts, contacts, c.slip.bump_share, c.slip.bump_lever)
+                u, Q = contact_increment(u, Q, self._contacts, contacts, c.slip.bump_share, c.slip.bump_lever,
+                                         c.slip.bump_turn_share)
             elif bumped:
-                Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever)
+                Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
         self._contacts = contacts if contacts is not None else _NO_CONTACT
         if self.slip is not None:
             prior = self.ekf.x[:3].copy()

@@ -15,7 +15,7 @@ import numpy as np
 
 from slam_gym.angles import wrap_angle
 
-from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates, known_association,
+from .association import (chance_fits, chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates, known_association,
                           nearest_neighbour, unary_test)
 from .bars import BarMap
 from .config import GateConfig, SensorModel
@@ -99,6 +99,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
             except np.linalg.LinAlgError:
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
+                if _by_chance(-2.0 * float(np.log(np.abs(np.diag(prepared.Linv))).sum()), len(rows), gates, sensor):
+                    return ScanAssociation(assoc, may_be_new, pred, None, between, near)
                 assoc[rows] = feats
                 return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
                                        *_pairing_statistics(assoc, d2, det, det_r))
@@ -121,8 +123,27 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         a[order] = chosen
     paired = a >= 0
     assoc[rows[paired]] = cand[a[paired]]
+    if gates.chance_limit is not None and sensor.clutter_rate > 0.0 and paired.any():
+        obs = rows[paired]
+        feats = assoc[obs]
+        S = ekf.predicted_covariance(feats, Hr[feats], Hf[feats])
+        Rk = sensor_noise.stack(sensor_noise.rows(R, obs), len(obs))
+        for i in range(len(obs)):
+            S[2 * i:2 * i + 2, 2 * i:2 * i + 2] += Rk[i]
+        sign, log_det = np.linalg.slogdet(S)
+        if sign <= 0 or _by_chance(float(log_det), len(obs), gates, sensor):
+            return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near)
     return ScanAssociation(assoc, may_be_new, pred, None, between, near,
                            *_pairing_statistics(assoc, d2, det, det_r))
+
+
+def _by_chance(log_det_S: float, k: int, gates: GateConfig, sensor: SensorModel) -> bool:
+    """Whether spurious detections would fit a hypothesis of k pairings with innovation
+    covariance S about as well (``association.chance_fits`` above ``GateConfig.chance_limit``)."""
+    if gates.chance_limit is None or sensor.clutter_rate <= 0.0:
+        return False
+    density = sensor.clutter_rate / (sensor.max_range * sensor.fov)
+    return chance_fits(log_det_S, k, density, gates.joint_confidence) > gates.chance_limit
 
 
 def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:

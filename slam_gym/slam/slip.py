@@ -34,6 +34,8 @@ A kidnap does not feed it: a suspicious scan is held back and makes no update.
 The monitor sees slip only after the scans have taken some travel back. A Scout knows sooner when
 its bumper is pressed: ``bumped_covariance`` then treats the step's travel as largely unknown, since
 a wall takes the component into it, slides the body along it and, in a corner, stops the turn too.
+The heading has its own share (``SlipConfig.bump_turn_share``): the simulated Scout keeps its turn
+in contact, and a heading noise wider than the real one widens every gate for nothing.
 """
 
 from __future__ import annotations
@@ -54,17 +56,17 @@ def _add_travel_noise(Q, ax: float, ay: float, var_along: float, var_across: flo
     return Q
 
 
-def bumped_covariance(u, Q, share: float, lever: float) -> np.ndarray:
+def bumped_covariance(u, Q, share: float, lever: float, turn_share: float | None = None) -> np.ndarray:
     """The increment covariance ``Q`` of increment ``u`` = [dx, dy, dtheta] for a step with the bumper
     pressed: translation SD ``share * (d + lever * |dtheta|)`` in every direction (the wall's normal
     is unknown; a turn against it pushes the body off by up to the footprint's radius ``lever``
-    times the angle) and heading SD ``share * |dtheta|``."""
+    times the angle) and heading SD ``turn_share * |dtheta|`` (``share`` if None)."""
     dx, dy, dtheta = float(u[0]), float(u[1]), float(u[2])
     turn = abs(dtheta)
     var = (share * (math.hypot(dx, dy) + lever * turn)) ** 2
     Q = np.array(Q, dtype=float)
     Q[:2, :2] += var * np.eye(2)
-    Q[2, 2] += (share * turn) ** 2
+    Q[2, 2] += ((share if turn_share is None else turn_share) * turn) ** 2
     return Q
 
 
@@ -75,7 +77,8 @@ def _misalignment(normals: np.ndarray) -> float:
     return float(np.max(np.abs(angles - 0.5 * np.pi * np.round(angles / (0.5 * np.pi)))))
 
 
-def contact_increment(u, Q, start_normals, end_normals, share: float, lever: float) -> tuple[np.ndarray, np.ndarray]:
+def contact_increment(u, Q, start_normals, end_normals, share: float, lever: float,
+                      turn_share: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The increment ``u`` = [dx, dy, dtheta] (previous robot frame) and covariance ``Q`` of a step
     in contact with walls, given the bumper's reading at the step's start and at its end: unit
     normals (k, 2) in the robot frame at those times, pointing into the walls.
@@ -88,7 +91,7 @@ def contact_increment(u, Q, start_normals, end_normals, share: float, lever: flo
     angle between the contact normal and the nearest face normal; that, the travel taken away and
     a turn against the wall (the footprint's radius ``lever`` times the turn) make the step's motion
     uncertain: translation SD ``share * (removed + lever * (|dtheta| + misalignment))`` in every
-    direction and heading SD ``share * (|dtheta| + misalignment)``.
+    direction and heading SD ``turn_share * (|dtheta| + misalignment)`` (``share`` if None).
     """
     u = np.array(u, dtype=float)
     t = u[:2].copy()
@@ -121,7 +124,7 @@ def contact_increment(u, Q, start_normals, end_normals, share: float, lever: flo
     Q[:2, :2] += (share * (removed + lever * turn)) ** 2 * np.eye(2)
     for n, var in new_var:
         Q[:2, :2] += var * np.outer(n, n)
-    Q[2, 2] += (share * turn) ** 2
+    Q[2, 2] += ((share if turn_share is None else turn_share) * turn) ** 2
     u[:2] = t
     return u, Q
 
