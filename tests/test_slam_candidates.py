@@ -158,6 +158,25 @@ def test_a_new_landmark_waits_for_new_sightings_and_clutter_never_enters():
     assert _step(immediate, [A, FAR, np.array([1.0, 1.5])], rng).n_features == 3
 
 
+@pytest.mark.parametrize("clutter_rate, clutter_share, delayed", [(1.0, 0.2, True), (0.1, 0.2, False),
+                                                                 (1.0, None, False)])
+def test_a_sensor_whose_clutter_is_a_fair_share_of_its_detections_delays_every_new_feature(
+        clutter_rate, clutter_share, delayed):
+    """One spurious detection a scan beside a landmark (a narrow camera in clutter): new
+    features wait for a second sighting, so the clutter, somewhere else each scan, never enters
+    the map; a sensor with little clutter (or ``clutter_share`` None) starts them at once."""
+    rng = np.random.default_rng(3)
+    slam = _filter(sensor={"fov": np.radians(68.0), "clutter_rate": clutter_rate},
+                   candidates={"clutter_share": clutter_share})
+    spurious = [np.array([1.2, -0.5]), np.array([2.5, 0.8]), np.array([1.6, 0.6])]
+    reports = [_step(slam, [A, junk], rng) for junk in spurious]
+    if delayed:
+        assert reports[0].n_features == 0 and reports[1].n_features == 1  # A, on its second sighting
+        assert reports[1].new_feature.tolist() == [True, False] and reports[2].n_features == 1
+    else:
+        assert reports[0].n_features == 2  # A and the first spurious detection, at once
+
+
 def test_gated_pairs_are_one_to_one_nearest_first():
     cov = np.repeat(np.eye(2)[None] * 0.01, 3, axis=0)
     a = np.array([[0.0, 0.0], [0.05, 0.0], [5.0, 5.0]])
@@ -277,6 +296,7 @@ def test_merger_needs_its_scans_of_evidence_and_a_single_observation_near_both()
 @pytest.mark.parametrize("group, field, bad", [
     ("candidates", "sightings", 1), ("candidates", "persistent_sightings", 1), ("candidates", "new_sightings", 0),
     ("candidates", "max_age", 0), ("candidates", "max_misses", 0), ("candidates", "capacity", 0),
+    ("candidates", "clutter_share", 0.0),
     ("merge", "radius", -1.0), ("merge", "scans", 0), ("merge", "confidence", 1.0),
     ("kidnap", "evidence_threshold", 0.0), ("kidnap", "lost_rate", 0.2), ("kidnap", "lost_rate", 0.0)])
 def test_bad_settings_name_the_field(group, field, bad):

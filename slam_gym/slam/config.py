@@ -151,6 +151,11 @@ class CandidateConfig:
     new_sightings : sightings an observation beyond every new-feature gate needs before it
         starts a feature (1: at once, as in the first paper; 2 or more: delayed initialisation
         of every new feature, which keeps clutter that does not come back out of the map).
+    clutter_share : while the sensor's clutter (``SensorModel.clutter_rate``) is more than this
+        share of the detections a scan brings (their running mean), every new feature is
+        delayed as with ``new_sightings`` 2: a narrow, cluttered scan (one spurious detection
+        beside two landmarks) would otherwise start a feature from every clutter detection,
+        which then pairs by chance with the next. None: only ``new_sightings`` decides.
     max_age : steps from its first sighting a candidate has to become a feature.
     max_misses : scans that should have seen a candidate (in view from the estimated pose) and
         did not, before it is dropped.
@@ -160,6 +165,7 @@ class CandidateConfig:
     sightings: int | None = 3
     persistent_sightings: int | None = None
     new_sightings: int = 1
+    clutter_share: float | None = 0.2
     max_age: int = 30
     max_misses: int = 3
     capacity: int = 200
@@ -170,6 +176,8 @@ class CandidateConfig:
         integer("candidates.new_sightings", self.new_sightings, 1)
         if self.sightings is None and self.new_sightings > 1:
             raise ValueError("candidates.new_sightings > 1 needs candidates (candidates.sightings is None)")
+        if self.clutter_share is not None:
+            number("candidates.clutter_share", self.clutter_share, 0.0, low_open=True)
         integer("candidates.max_age", self.max_age, 1)
         integer("candidates.max_misses", self.max_misses, 1)
         integer("candidates.capacity", self.capacity, 1)

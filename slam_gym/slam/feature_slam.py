@@ -17,7 +17,8 @@ from every mapped feature and from candidates that proved themselves.
 Choices the papers leave open, written down here:
 - New features: an unpaired observation starts a feature only if it is beyond the
   ``GateConfig.new_feature_confidence`` gate of every mapped feature (with
-  ``CandidateConfig.new_sightings`` > 1, once it has been seen that often). An unpaired
+  ``CandidateConfig.new_sightings`` > 1, or while the sensor's clutter is more than
+  ``CandidateConfig.clutter_share`` of its detections, once it has been seen that often). An unpaired
   observation closer than that, but outside every individual gate, is a *candidate*
   (``candidates.py``): re-seen where it cannot be the feature it falls beside it starts a
   feature, explained by the map later it is merged, missed or undecided it is dropped. A
@@ -138,6 +139,7 @@ class FeatureSLAM:
         self._suspect_since = None  # ``KidnapDetector.born_before`` when the robot was last lost
         self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         self._contacts = _NO_CONTACT  # the bumper's contact directions at the end of the last step
+        self._scan_size = 0.0  # running mean of the detections per scan (``CandidateConfig.clutter_share``)
         self.t = 0
         self.lost = False
         return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
@@ -178,6 +180,7 @@ class FeatureSLAM:
         contacts = _checked_contacts(contacts)
         R = self.noise.scaled(R)
         self.t += 1
+        self._scan_size += (len(z) - self._scan_size) / min(self.t, _SCAN_SIZE_MEMORY)
         self._merged = 0
         if c.slip.bump_share is not None:
             if contacts is not None and (len(contacts) or len(self._contacts)):
@@ -402,8 +405,18 @@ class FeatureSLAM:
         new = ~paired & scan.may_be_new
         if self.candidates is not None:
             new = map_maintenance.sight_candidates(self.candidates, self.config.candidates, self.ekf, self.sensor, z, R,
-                                                   assoc, new, ambiguous, distinct, self.t, self._pair_gate)
+                                                   assoc, new, ambiguous, distinct, self.t, self._pair_gate,
+                                                   self._new_sightings())
         return self._add_new_features(z, attrs, R, assoc, new, known_ids, nis, n_rejected, n_paired)
+
+    def _new_sightings(self) -> int:
+        """Sightings a new feature needs: ``CandidateConfig.new_sightings``, or 2 while the
+        sensor's clutter is more than ``clutter_share`` of the detections per scan."""
+        c = self.config.candidates
+        share = c.clutter_share
+        if share is not None and c.new_sightings < 2 and self.sensor.clutter_rate > share * self._scan_size:
+            return 2
+        return c.new_sightings
 
     def _update(self, z, attrs, R, scan: ScanAssociation) -> tuple[float, int]:
         """The batch update with the scan's pairings, and what the slip monitor learns from it.
@@ -498,6 +511,8 @@ class FeatureSLAM:
 
 
 _NO_CONTACT = np.zeros((0, 2))
+# Scans in the running mean of the scan size (a cumulative mean before that many).
+_SCAN_SIZE_MEMORY = 200
 
 
 def _checked_contacts(contacts):

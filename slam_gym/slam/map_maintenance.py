@@ -37,13 +37,14 @@ def ambiguous_observations(scan: ScanAssociation, n_features: int):
 
 
 def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: FeatureEKF, sensor: SensorModel, z, R,
-                     assoc, new, ambiguous, distinct, step: int, gate: float) -> np.ndarray:
+                     assoc, new, ambiguous, distinct, step: int, gate: float, new_sightings: int) -> np.ndarray:
     """The candidates' evidence from a trusted scan, at the updated pose: the features paired
     (``assoc``, at the current indices) explain (merge) the candidates within their ``gate``;
     ``ambiguous`` observations (None: none) re-sight or start candidates, counting towards a
-    feature where ``distinct``; with ``new_sightings`` > 1 so do the ``new`` ones (beyond every
-    new-feature gate). Returns (m,) bool: the observations that start a feature now."""
-    delayed = config.new_sightings > 1
+    feature where ``distinct``; with ``new_sightings`` > 1 (``CandidateConfig.new_sightings``, or
+    2 in clutter) so do the ``new`` ones (beyond every new-feature gate). Returns (m,) bool: the
+    observations that start a feature now."""
+    delayed = new_sightings > 1
     kept = np.zeros(len(z), bool) if ambiguous is None else ambiguous.copy()
     if delayed:
         kept |= new
@@ -57,7 +58,7 @@ def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: Feature
     needed = np.full(len(z), config.sightings, dtype=np.int64)
     if delayed:
         telling |= new
-        needed[new] = config.new_sightings
+        needed[new] = new_sightings
     if kept.any():
         pts, covs = placed_points(pose, pose_cov, z[kept], sensor_noise.rows(R, kept))
     else:
