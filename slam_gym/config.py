@@ -204,7 +204,8 @@ def make_configs(**kwargs) -> Configs:
 
 
 def matched_sensor_model(sensor: FeatureSensorConfig) -> SensorModel:
-    """The feature SLAM's model of the simulated feature sensor: its bar noise, range and field of view."""
+    """The feature SLAM's model of the simulated feature sensor: its bar noise, range, field of view
+    and clutter rate."""
     sigma_angle, sigma_length = sensor.bar_sigmas
     return SensorModel(sigma_bar_angle=sigma_angle, sigma_bar_length=sigma_length, max_range=sensor.max_range,
                        fov=math.radians(sensor.fov_deg), clutter_rate=sensor.clutter_rate)

@@ -256,15 +256,17 @@ def _one_feature_map(heading_sd: float) -> FeatureEKF:
     return ekf
 
 
+@pytest.mark.parametrize("association", ["jcbb", "nn"])
 @pytest.mark.parametrize("heading_sd, bearing, clutter_rate, limit, paired", [
     # A wide gate: one clutter detection a scan in 68 degrees lands in it 6% of the time.
     (0.4, 0.3, 1.0, 0.02, False),
     (0.4, 0.3, 1.0, 0.2, True),     # ... taken at a looser limit
     (0.4, 0.3, 1.0, None, True),    # ... or when chance is not weighed
     (0.4, 0.3, 0.0, 0.02, True),    # ... or when the sensor has no clutter
-    (0.01, 0.005, 1.0, 0.02, True),  # localised: a tight gate (0.2%), the same sensor
+    (0.01, 0.005, 1.0, 0.02, True),  # localised: a tight gate (0.4%), the same sensor
 ])
-def test_a_lone_pairing_that_clutter_would_fit_as_well_is_refused(heading_sd, bearing, clutter_rate, limit, paired):
+def test_a_lone_pairing_that_clutter_would_fit_as_well_is_refused(heading_sd, bearing, clutter_rate, limit, paired,
+                                                                   association):
     import math
 
     from slam_gym.slam.bars import BarMap
@@ -276,6 +278,32 @@ def test_a_lone_pairing_that_clutter_would_fit_as_well_is_refused(heading_sd, be
     bars.add(0.0, 0.0, 0.0, 0.0)  # a point landmark: no bar
     sensor = SensorModel(fov=math.radians(68), clutter_rate=clutter_rate)
     z = np.array([[2.0, bearing]])
-    scan = associate_scan(ekf, bars, z, np.zeros((1, 2)), R_SIM, "jcbb", GateConfig(chance_limit=limit), sensor)
-    assert scan.assoc[0] == (0 if paired else -1)
+    scan = associate_scan(ekf, bars, z, np.zeros((1, 2)), R_SIM, association, GateConfig(chance_limit=limit), sensor)
+    assert scan.assoc[0] == (0 if paired else -1) and scan.refused == (not paired)
     assert not scan.may_be_new[0]  # refused is not new: it sits in the feature's gate
+
+
+def test_the_joint_gate_of_two_pairings_is_what_chance_must_fit():
+    """JCBB's tree search (two observations that could each be either of two features, one noise
+    per observation): the two jointly compatible pairings are taken, since chance would rarely fit
+    their joint gate, though it would fit either one's alone."""
+    import math
+
+    from slam_gym.slam.bars import BarMap
+    from slam_gym.slam.config import GateConfig, SensorModel
+    from slam_gym.slam.scan_association import associate_scan
+
+    ekf = FeatureEKF(np.zeros(3), np.diag([1e-6, 1e-6, 1e-6]))
+    ekf.add_features(np.array([[2.0, 0.0], [2.0, 0.12]]), R_SIM)
+    ekf.predict(np.zeros(3), np.diag([1e-8, 1e-8, 0.4**2]))
+    bars = BarMap()
+    bars.add(np.zeros(2), 0.0, np.zeros(2), 0.0)
+    sensor = SensorModel(fov=math.radians(68), clutter_rate=1.0)
+    turned = np.array([[2.0, 0.3], [2.0, 0.42]])  # both features, seen 0.3 rad off
+    R_each = np.stack([R_SIM, R_SIM])
+    both = associate_scan(ekf, bars, turned, np.zeros((2, 2)), R_each, "jcbb", GateConfig(), sensor)
+    assert both.assoc.tolist() == [0, 1] and not both.refused
+    density = 1.0 / (3.0 * math.radians(68))
+    one = np.linalg.slogdet(ekf.predicted_covariance([0]) + R_SIM)[1]
+    joint = np.linalg.slogdet(ekf.predicted_covariance([0, 1]) + np.kron(np.eye(2), R_SIM))[1]
+    assert chance_fits(one, 1, density, 0.95) > 0.02 > chance_fits(joint, 2, density, 0.95)

@@ -45,9 +45,9 @@ class SynthWorld:
         self.ids = np.arange(n)
 
     def sensor_model(self) -> SensorModel:
-        """The filter's model of this world's sensor (bar noise and range)."""
+        """The filter's model of this world's sensor (bar noise, range and clutter)."""
         return SensorModel(sigma_bar_angle=self.sigma_bar_angle, sigma_bar_length=self.sigma_bar_length,
-                           max_range=self.max_range)
+                           max_range=self.max_range, clutter_rate=self.clutter_rate)
 
     def start_pose(self):
         return np.array([self.radius, 0.0, np.pi / 2])

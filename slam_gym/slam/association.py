@@ -147,18 +147,25 @@ def joint_gates(confidence: float, m: int) -> np.ndarray:
     return joint_thresholds(confidence, m)[0]
 
 
-def chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> float:
-    """Expected number of spurious detections that would fit a hypothesis of ``k`` pairings by
-    chance: ``density`` (detections per m rad, uniform in range and bearing) to the power k times
-    the volume of its joint gate, the 2k-dimensional ellipsoid nu^T S^-1 nu <= gamma,
-    pi^k / k! gamma^k sqrt(det S) (the "expected number of false measurements in the validation
-    gate" of the PDA filter, Bar-Shalom & Fortmann 1988, sec. 6.4). ``log_det_S``: log det of the
-    hypothesis' 2k x 2k innovation covariance."""
+def log_chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> float:
+    """Log of the expected number of k-tuples of spurious detections that would fit a hypothesis
+    of ``k`` pairings by chance: ``density`` (detections per m rad, a Poisson process uniform in
+    range and bearing) to the power k times the volume of its joint gate, the 2k-dimensional
+    ellipsoid nu^T S^-1 nu <= gamma, pi^k / k! gamma^k sqrt(det S) (gamma the chi-square
+    ``confidence`` gate with 2k dof). For k = 1 it is the "expected number of false
+    measurements in the validation gate" of the PDA filter (Bar-Shalom & Fortmann 1988,
+    sec. 6.4). ``log_det_S``: log det of the hypothesis' 2k x 2k innovation covariance.
+    -inf for k = 0 or no clutter. (In logs: an extreme det S neither overflows nor underflows.)"""
     if k == 0 or density <= 0.0:
-        return 0.0
+        return -math.inf
     gamma = chi2_threshold(confidence, 2 * k)
     log_v = k * math.log(math.pi) - math.lgamma(k + 1) + k * math.log(gamma) + 0.5 * log_det_S
-    return math.exp(k * math.log(density) + log_v)
+    return k * math.log(density) + log_v
+
+
+def chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> float:
+    """``exp(log_chance_fits(...))``: the expected number of chance fits itself."""
+    return math.exp(min(log_chance_fits(log_det_S, k, density, confidence), 700.0))
 
 
 def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=None) -> np.ndarray:

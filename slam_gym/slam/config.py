@@ -44,8 +44,9 @@ class SensorModel:
     max_range : sensor range (m); the filter expects to see mapped features within 0.9 of it.
     fov : field of view (rad), centred on the heading.
     clutter_rate : expected spurious detections per scan, spread uniformly over range and bearing
-        (the simulated sensor's model); with ``GateConfig.chance_limit`` it decides which pairings
-        chance explains as well.
+        (the simulated sensor's model); it decides which pairings chance explains as well
+        (``GateConfig.chance_limit``) and when new features wait for a second sighting
+        (``CandidateConfig.clutter_share``).
     """
 
     sigma_bar_angle: float = math.radians(3.0)
@@ -86,7 +87,11 @@ class GateConfig:
         more than this many detections inside their joint gate (``association.chance_fits``).
         That is a lone pairing in the wide gate of an uncertain pose: through a narrow camera a
         chance detection would fit it as well, and pairing it would set the heading from noise.
-        Two or more jointly compatible pairings rarely come by chance. None: never refused.
+        Two or more jointly compatible pairings rarely come by chance. The density is the clutter
+        rate over max_range x fov; the gate is not clipped to the field of view and the bar test is
+        left out, both of which count more chance fits than there are. A refused scan is no
+        evidence of a kidnap (it says nothing of which features it saw). Known ids
+        (``association="known"``) are never refused. None: never refused.
     """
 
     individual_confidence: float = 0.99
@@ -140,8 +145,10 @@ class CandidateConfig:
     persistent='{"candidates": {"persistent_sightings": 10}}'``), so it is off by default.
     Delaying every new feature (``new_sightings`` 2) keeps clutter out of the map and lowers
     wrong pairings, but leaves more maps worse than better (``docs/results.md``, the ``delayed``
-    variant of ``benchmarks/cml_stress.py``: 38 of its 48 JCBB cells end with a map error more
-    than 10% larger, 5 smaller): off by default.
+    variant of ``benchmarks/cml_stress.py``: 33 of its 48 JCBB cells end with a map error more
+    than 10% larger, 11 smaller, most of them at fov 360), so it is done only while the sensor's
+    clutter is a fair share of its detections (``clutter_share``): a narrow camera with one
+    spurious detection a scan.
 
     Parameters
     ----------
@@ -153,7 +160,7 @@ class CandidateConfig:
         of every new feature, which keeps clutter that does not come back out of the map).
     clutter_share : while the sensor's clutter (``SensorModel.clutter_rate``) is more than this
         share of the detections a scan brings (their running mean), every new feature is
-        delayed as with ``new_sightings`` 2: a narrow, cluttered scan (one spurious detection
+        delayed as with ``new_sightings`` 2 (with candidates; ``sightings`` None keeps none): a narrow, cluttered scan (one spurious detection
         beside two landmarks) would otherwise start a feature from every clutter detection,
         which then pairs by chance with the next. None: only ``new_sightings`` decides.
     max_age : steps from its first sighting a candidate has to become a feature.
@@ -405,10 +412,12 @@ class SlipConfig:
     bump_lever : lever (m, the footprint's radius) of a turn against a wall.
     bump_turn_share : the heading's share of the bumper model; None: ``bump_share``. The default
         0.1 fits the simulated Scout, whose solver backs the body off a wall rather than stop its
-        turn: in contact its odometry's heading error is the encoders' own (mean squared error
-        over the encoder variance 0.98 on the contact steps of
-        ``tests/test_slam_slip.py::test_the_simulated_scout_keeps_its_turn_in_wall_contact_within_the_default_heading_noise``),
-        and 0.1 leaves a margin of ten times the heading lost there. A wider heading noise is
+        turn: in contact its odometry's heading error is about the encoders' own (mean squared
+        error over the encoder variance 0.98 on the 427 contact steps of
+        ``tests/test_slam_slip.py::test_the_simulated_scout_keeps_its_turn_in_wall_contact_within_the_default_heading_noise``,
+        which requires below 2; at most 0.057 rad over the 1534 contact steps of the stress
+        benchmark's office wall-pusher episodes), and 0.1 of a step's turn and misalignment is
+        several times that. A wider heading noise is
         no safer: every step in contact would widen the gates, and in a narrow, cluttered scan
         chance detections then fit them. 1.0 treats the turn of a step in contact as unknown (a
         robot that does turn flush with walls).
@@ -514,11 +523,15 @@ class FeatureSLAMConfig:
 
     For a robot other than the simulated Scout: the sensor the filter assumes is ``sensor``
     (``SensorModel``: ``fov`` and ``max_range`` decide which mapped features it expects to see,
-    the bar noise the unary test); the mechanisms that serve the Scout, each on by default, are
-    switched off by ``slip.bump_share=None`` (the bumper model), ``slip.gain=None`` (the wheel-slip
-    monitor), ``kidnap.recovery_sigma=None`` (the second look at a suspicious scan) and
+    the bar noise the unary test, ``clutter_rate`` which pairings chance would fit and when new
+    features wait for a second sighting; a ``sensor`` given in ``slam_config`` replaces the
+    environment's model whole, clutter rate included); the mechanisms that serve the Scout,
+    each on by default, are switched off by ``slip.bump_share=None`` (the bumper model; a robot
+    that turns flush with walls wants ``slip.bump_turn_share=1.0``), ``slip.gain=None`` (the
+    wheel-slip monitor), ``kidnap.recovery_sigma=None`` (the second look at a suspicious scan) and
     ``relocation.enabled=False`` (kidnap detection and relocation); ``noise.window=None`` makes
-    the filter use the sensor noise exactly as given.
+    the filter use the sensor noise exactly as given, ``gates.chance_limit=None`` takes every
+    jointly compatible pairing, ``candidates.clutter_share=None`` starts new features at once.
     """
 
     association: str = "jcbb"

@@ -91,6 +91,11 @@ class PreparedUpdate:
         return float(e @ x[:, 0]), float(e @ x[:, 1])
 
     @property
+    def log_det_S(self) -> float:
+        """log det of the innovation covariance S (from its inverse Cholesky factor)."""
+        return -2.0 * float(np.log(np.abs(np.diag(self.Linv))).sum())
+
+    @property
     def prefix_d2(self) -> np.ndarray:
         """(k,) joint Mahalanobis distance of the first 1, 2, ..., k observations."""
         v2 = self.v * self.v

@@ -217,7 +217,8 @@ class FeatureSLAM:
 
         scan = self._associate(z, attrs, R, known_ids)
         suspicious = False
-        if c.relocation.enabled:
+        # A scan whose pairings were refused as chance fits says nothing of which features it saw.
+        if c.relocation.enabled and not scan.refused:
             by_share, n_exp, n_hit = self._evidence(scan, m)
             # Localised by its pairings though few expected features were re-found (a doorway):
             # trusted, but not a sample of the usual re-detection rate.
@@ -401,7 +402,7 @@ class FeatureSLAM:
         if self.merger is not None:
             assoc, self._merged = map_maintenance.merge_duplicates(self.merger, self.ekf, self.table, self.sensor,
                                                                    assoc, scan.near)
-        assoc, n_rejected = self._drop_clutter(assoc, paired)
+        assoc, n_rejected = self._drop_clutter(assoc, paired, count_misses=not scan.refused)
         new = ~paired & scan.may_be_new
         if self.candidates is not None:
             new = map_maintenance.sight_candidates(self.candidates, self.config.candidates, self.ekf, self.sensor, z, R,
@@ -440,10 +441,12 @@ class FeatureSLAM:
                     self.slip.observe(d, *along)
         return nis, n_paired
 
-    def _drop_clutter(self, assoc, paired) -> tuple[np.ndarray, int]:
+    def _drop_clutter(self, assoc, paired, count_misses: bool = True) -> tuple[np.ndarray, int]:
         """Clutter that became a feature is never seen again: drop tentative (once-seen) features
         that were in view but unmatched too often, or not seen again for too long. Marginalising a
-        once-seen feature leaves the rest unchanged. Returns (remapped assoc, features dropped)."""
+        once-seen feature leaves the rest unchanged. ``count_misses`` False: the scan's pairings
+        were refused (``ScanAssociation.refused``), so an unmatched feature is no miss. Returns
+        (remapped assoc, features dropped)."""
         c = self.config
         table = self.table
         tentative = table.memory.n_seen == 1  # misses only ever decide about these
@@ -451,7 +454,8 @@ class FeatureSLAM:
             return assoc, 0
         hit = np.zeros(self.n_features, bool)
         hit[assoc[paired]] = True
-        table.misses[features_in_view(self.ekf, self.sensor) & ~hit & tentative] += 1
+        if count_misses:
+            table.misses[features_in_view(self.ekf, self.sensor) & ~hit & tentative] += 1
         stale = (table.misses >= c.clutter.max_misses) | (self.t - table.memory.last_seen > c.clutter.max_age)
         bad = np.flatnonzero(tentative & stale)
         if len(bad) == 0:
@@ -511,7 +515,8 @@ class FeatureSLAM:
 
 
 _NO_CONTACT = np.zeros((0, 2))
-# Scans in the running mean of the scan size (a cumulative mean before that many).
+# Time constant (scans) of the exponential running mean of the scan size; before that many
+# scans it is their cumulative mean.
 _SCAN_SIZE_MEMORY = 200
 
 

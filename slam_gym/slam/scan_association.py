@@ -15,7 +15,7 @@ import numpy as np
 
 from slam_gym.angles import wrap_angle
 
-from .association import (chance_fits, chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates, known_association,
+from .association import (chi2_threshold, log_chance_fits, drop_ambiguous, is_one_to_one, joint_gates, known_association,
                           nearest_neighbour, unary_test)
 from .bars import BarMap
 from .config import GateConfig, SensorModel
@@ -38,6 +38,9 @@ class ScanAssociation(NamedTuple):
     pair_d2: np.ndarray | None = None  # (k,) individual distance of each pairing, in observation order
     # (k,) det(R) / det(S) of each pairing: how much of its innovation covariance is sensor noise
     pair_noise_share: np.ndarray | None = None
+    # the pairings found were refused as ones the sensor's clutter would fit as well
+    # (``GateConfig.chance_limit``): the scan says nothing about which features it saw
+    refused: bool = False
 
 
 def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str, gates: GateConfig,
@@ -99,8 +102,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
             except np.linalg.LinAlgError:
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
-                if _by_chance(-2.0 * float(np.log(np.abs(np.diag(prepared.Linv))).sum()), len(rows), gates, sensor):
-                    return ScanAssociation(assoc, may_be_new, pred, None, between, near)
+                if _by_chance(prepared.log_det_S, len(rows), gates, sensor):
+                    return ScanAssociation(assoc, may_be_new, pred, None, between, near, refused=True)
                 assoc[rows] = feats
                 return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
                                        *_pairing_statistics(assoc, d2, det, det_r))
@@ -123,27 +126,30 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         a[order] = chosen
     paired = a >= 0
     assoc[rows[paired]] = cand[a[paired]]
-    if gates.chance_limit is not None and sensor.clutter_rate > 0.0 and paired.any():
-        obs = rows[paired]
+    obs = rows[paired]
+    if len(obs) and _weighs_chance(gates, sensor):
         feats = assoc[obs]
         S = ekf.predicted_covariance(feats, Hr[feats], Hf[feats])
-        Rk = sensor_noise.stack(sensor_noise.rows(R, obs), len(obs))
-        for i in range(len(obs)):
-            S[2 * i:2 * i + 2, 2 * i:2 * i + 2] += Rk[i]
+        S += sensor_noise.block_diagonal(sensor_noise.rows(R, obs), len(obs))
         sign, log_det = np.linalg.slogdet(S)
         if sign <= 0 or _by_chance(float(log_det), len(obs), gates, sensor):
-            return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near)
+            return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near, refused=True)
     return ScanAssociation(assoc, may_be_new, pred, None, between, near,
                            *_pairing_statistics(assoc, d2, det, det_r))
+
+
+def _weighs_chance(gates: GateConfig, sensor: SensorModel) -> bool:
+    """Whether pairings are tested against the sensor's clutter at all (``GateConfig.chance_limit``)."""
+    return gates.chance_limit is not None and sensor.clutter_rate > 0.0
 
 
 def _by_chance(log_det_S: float, k: int, gates: GateConfig, sensor: SensorModel) -> bool:
     """Whether spurious detections would fit a hypothesis of k pairings with innovation
     covariance S about as well (``association.chance_fits`` above ``GateConfig.chance_limit``)."""
-    if gates.chance_limit is None or sensor.clutter_rate <= 0.0:
+    if not _weighs_chance(gates, sensor):
         return False
     density = sensor.clutter_rate / (sensor.max_range * sensor.fov)
-    return chance_fits(log_det_S, k, density, gates.joint_confidence) > gates.chance_limit
+    return log_chance_fits(log_det_S, k, density, gates.joint_confidence) > math.log(gates.chance_limit)
 
 
 def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:

@@ -33,9 +33,10 @@ A kidnap does not feed it: a suspicious scan is held back and makes no update.
 
 The monitor sees slip only after the scans have taken some travel back. A Scout knows sooner when
 its bumper is pressed: ``bumped_covariance`` then treats the step's travel as largely unknown, since
-a wall takes the component into it, slides the body along it and, in a corner, stops the turn too.
-The heading has its own share (``SlipConfig.bump_turn_share``): the simulated Scout keeps its turn
-in contact, and a heading noise wider than the real one widens every gate for nothing.
+a wall takes the component into it and slides the body along it. The heading has its own share
+(``SlipConfig.bump_turn_share``): a robot that turns flush with walls, or stops its turn in a
+corner, loses much of a turn in contact; the simulated Scout keeps it (its solver backs the body
+off instead), and a heading noise wider than the real one widens every gate for nothing.
 """
 
 from __future__ import annotations
