@@ -145,7 +145,7 @@ class CandidateConfig:
     persistent='{"candidates": {"persistent_sightings": 10}}'``), so it is off by default.
     Delaying every new feature (``new_sightings`` 2) keeps clutter out of the map and lowers
     wrong pairings, but leaves more maps worse than better (``docs/results.md``, the ``delayed``
-    variant of ``benchmarks/cml_stress.py``: 33 of its 48 JCBB cells end with a map error more
+    variant of ``benchmarks/cml_stress.py``: 34 of its 48 JCBB cells end with a map error more
     than 10% larger, 11 smaller, most of them at fov 360), so it is done only while the sensor's
     clutter is a fair share of its detections (``clutter_share``): a narrow camera with one
     spurious detection a scan.
