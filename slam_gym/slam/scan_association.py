@@ -15,8 +15,8 @@ import numpy as np
 
 from slam_gym.angles import wrap_angle
 
-from .association import (chi2_threshold, log_chance_fits, drop_ambiguous, is_one_to_one, joint_gates, known_association,
-                          nearest_neighbour, unary_test)
+from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates, known_association,
+                          log_chance_fits, nearest_neighbour, unary_test)
 from .bars import BarMap
 from .config import GateConfig, SensorModel
 from .ekf import FeatureEKF, PreparedUpdate
