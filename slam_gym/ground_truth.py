@@ -4,6 +4,11 @@
 the bookkeeping behind it for the feature SLAM: which true feature created each mapped feature
 (its handle), and so which pairings were false. The environment (``envs/slam_adapters.py``) and
 the offline replay of a recorded trace (``slam_trace.py``) share it.
+
+True features closer together than ``COINCIDENT_DISTANCE`` are one landmark for the accounting
+of false pairings: no sensor of this package can part them, and an observation of either paired
+with a feature created from the other is a right pairing (the appearance SLAM's revisits are
+judged by distance in the same way, ``AppearanceSLAMAdapter.FALSE_REVISIT_DISTANCE``).
 """
 
 from __future__ import annotations
@@ -11,6 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
+
+# Metres. The feature sensor's range SD is 2 cm; where two walls meet, the office holds pairs of
+# features 0.2, 0.9 and 2.5 cm apart, one point to any estimator.
+COINCIDENT_DISTANCE = 0.05
 
 
 @dataclass
@@ -30,10 +40,15 @@ class MapView:
 
 class FeatureTruth:
     """For each feature handle of a ``FeatureSLAM`` (handles count up from 0 and are never reused),
-    the true id of the observation that created it: -1 clutter, -2 not created yet."""
+    the true id of the observation that created it: -1 clutter, -2 not created yet.
 
-    def __init__(self):
+    ``true_positions`` (N, 2), the world's features, if known: a pairing is false only between
+    features more than ``COINCIDENT_DISTANCE`` apart (module docstring); without them, between
+    any two ids."""
+
+    def __init__(self, true_positions: np.ndarray | None = None):
         self._origin = np.full(64, -2, dtype=np.intp)
+        self._landmark = None if true_positions is None else coincident_landmarks(true_positions)
 
     def observe(self, report, true_ids: np.ndarray) -> int:
         """Book the features a step's ``report`` (``StepReport``) created from observations with
@@ -48,8 +63,16 @@ class FeatureTruth:
                 self._origin = np.concatenate([self._origin, np.full(grown - len(self._origin), -2, np.intp)])
             self._origin[handles[new]] = true_ids[new]
         paired = np.flatnonzero(report.associations >= 0)
-        ids = true_ids[paired]
-        return int(np.count_nonzero((ids < 0) | (self._origin[handles[paired]] != ids)))
+        ids = np.asarray(true_ids)[paired]
+        origin = self._origin[handles[paired]]
+        if self._landmark is not None:
+            # (clutter, -1, and ids beyond the known features stay themselves)
+            ids, origin = self._landmark_of(ids), self._landmark_of(origin)
+        return int(np.count_nonzero((ids < 0) | (origin != ids)))
+
+    def _landmark_of(self, ids: np.ndarray) -> np.ndarray:
+        known = (ids >= 0) & (ids < len(self._landmark))
+        return np.where(known, self._landmark[np.where(known, ids, 0)], ids)
 
     def map_view(self, report, true_positions: np.ndarray) -> MapView:
         """The confirmed (seen at least twice) features of ``report`` with the true positions
@@ -59,3 +82,22 @@ class FeatureTruth:
         truth = np.full((len(origin), 2), np.nan)
         truth[origin >= 0] = true_positions[origin[origin >= 0]]
         return MapView(report.feature_means[keep], report.feature_covs[keep], truth, true_ids=np.maximum(origin, -1))
+
+
+def coincident_landmarks(true_positions: np.ndarray, distance: float = COINCIDENT_DISTANCE) -> np.ndarray:
+    """(N,) for each true feature the smallest id of the features within ``distance`` of it,
+    chained (features closer than ``distance`` to one another form one landmark)."""
+    points = np.asarray(true_positions, dtype=float).reshape(-1, 2)
+    landmark = np.arange(len(points))
+    if len(points) < 2:
+        return landmark
+
+    def root(i: int) -> int:
+        while landmark[i] != i:
+            i = landmark[i]
+        return i
+
+    for a, b in sorted(cKDTree(points).query_pairs(distance)):
+        ra, rb = root(a), root(b)
+        landmark[max(ra, rb)] = min(ra, rb)
+    return np.array([root(i) for i in range(len(points))], dtype=np.intp)

@@ -282,7 +282,9 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     variance at the end, ``NoiseAdaptationConfig``) and, with candidates, ``candidates_promoted`` /
     ``_merged`` / ``_dropped`` (``slam.candidates``);
     with ground truth also ``map_error`` (m, RMS over the confirmed features born from true ones),
-    ``n_duplicate_features``, ``wrong_pairings_percent``, ``pose_error_mean`` / ``_max`` /
+    ``n_duplicate_features``, ``wrong_pairings_percent`` (pairings with a feature created from
+    another true feature more than ``ground_truth.COINCIDENT_DISTANCE`` away, or from clutter, when
+    the trace holds the true features; else from another id), ``pose_error_mean`` / ``_max`` /
     ``_final`` (m) and ``nees_median`` / ``nees_p90`` (pose NEES)."""
     from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 
@@ -296,7 +298,7 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     rng = np.random.default_rng(trace.seed if seed is None else seed)
     slam = FeatureSLAM(config, rng)
     slam.reset(trace.start_pose)
-    truth = FeatureTruth() if trace.has_truth else None
+    truth = FeatureTruth(trace.true_features) if trace.has_truth else None
     poses, covariances, nees, errors, lost, relocalized = [], [], [], [], [], []
     lost_steps = losses = relocations = pairings = false = 0
     was_lost = False

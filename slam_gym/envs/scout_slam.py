@@ -145,7 +145,8 @@ class ScoutSLAMEnv(gym.Env):
     - ``pose_error`` (m), ``heading_error`` (rad, absolute), ``nees`` (pose NEES; 0.0 when the
       covariance is zero).
     - ``n_features`` (mapped), ``n_forgotten`` (this step), ``n_false_associations`` (this step,
-      judged by ground truth), ``n_duplicate_features`` (mapped features whose true feature another
+      judged by ground truth: an observation paired with a feature created from another true
+      feature more than ``ground_truth.COINCIDENT_DISTANCE``, 5 cm, away, or from clutter), ``n_duplicate_features`` (mapped features whose true feature another
       mapped feature already stands for, by ground truth).
     - ``kidnapped`` (the robot was teleported since the last step), ``relocalized`` (the SLAM
       relocated itself this step), ``slam_lost`` (the SLAM believes it has lost track, from its

@@ -92,7 +92,7 @@ class FeatureSLAMAdapter:
     def reset(self, pose, image, true_pose, rows, true_ids) -> SLAMOutput:
         """A new map at ``pose``, started from the scan there (the robot does not move: no motion,
         no noise)."""
-        self._truth = FeatureTruth()
+        self._truth = FeatureTruth(self._features)
         self.slam.reset(pose)
         return self._run(np.zeros(3), np.zeros((3, 3)), rows, true_ids, False, np.zeros((0, 2)))
 
