@@ -48,7 +48,8 @@ class FeatureTruth:
 
     def __init__(self, true_positions: np.ndarray | None = None):
         self._origin = np.full(64, -2, dtype=np.intp)
-        self._landmark = None if true_positions is None else coincident_landmarks(true_positions)
+        # one slot more, so that clutter's id -1 looks up -1 (no other id is negative here)
+        self._landmark = None if true_positions is None else np.append(coincident_landmarks(true_positions), -1)
 
     def observe(self, report, true_ids: np.ndarray) -> int:
         """Book the features a step's ``report`` (``StepReport``) created from observations with
@@ -66,13 +67,8 @@ class FeatureTruth:
         ids = np.asarray(true_ids)[paired]
         origin = self._origin[handles[paired]]
         if self._landmark is not None:
-            # (clutter, -1, and ids beyond the known features stay themselves)
-            ids, origin = self._landmark_of(ids), self._landmark_of(origin)
+            ids, origin = self._landmark[ids], self._landmark[origin]
         return int(np.count_nonzero((ids < 0) | (origin != ids)))
-
-    def _landmark_of(self, ids: np.ndarray) -> np.ndarray:
-        known = (ids >= 0) & (ids < len(self._landmark))
-        return np.where(known, self._landmark[np.where(known, ids, 0)], ids)
 
     def map_view(self, report, true_positions: np.ndarray) -> MapView:
         """The confirmed (seen at least twice) features of ``report`` with the true positions

@@ -206,6 +206,8 @@ class SLAMTrace:
                 raise ValueError("true_features holds non-finite values")
             if true_ids is not None and len(true_ids) and true_ids.max() >= len(true_features):
                 raise ValueError("true_ids name features that true_features does not hold")
+        if true_ids is not None and len(true_ids) and true_ids.min() < -1:
+            raise ValueError(f"true_ids must be feature indices or -1 (clutter), got {int(true_ids.min())}")
         start_pose = np.asarray(meta.get("start_pose"), float)
         R = np.asarray(meta.get("R"), float)
         _check_shape("meta start_pose", start_pose, (3,))

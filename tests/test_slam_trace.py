@@ -113,6 +113,18 @@ def test_a_file_that_is_not_a_trace_is_refused_naming_the_file(tmp_path, change,
     assert "bad.npz" in str(err.value)
 
 
+def test_true_ids_below_the_clutter_id_are_refused(tmp_path):
+    _record(tmp_path)
+    src = os.path.join(str(tmp_path), "episode-0000.npz")
+    with np.load(src, allow_pickle=False) as data:
+        ids = data["true_ids"].copy()
+    ids[0] = -2
+    bad = str(tmp_path / "bad.npz")
+    _rewrite(src, bad, true_ids=ids)
+    with pytest.raises(ValueError, match="bad.npz.*true_ids must be feature indices or -1"):
+        SLAMTrace.load(bad)
+
+
 def test_non_finite_values_pickles_and_non_zip_files_are_refused(tmp_path):
     trace, _, _ = _record(tmp_path)
     good = os.path.join(str(tmp_path), "episode-0000.npz")
