@@ -57,6 +57,11 @@ def _add_travel_noise(Q, ax: float, ay: float, var_along: float, var_across: flo
     return Q
 
 
+def _heading_share(share: float, turn_share: float | None) -> float:
+    """The share of a contact step's turn taken as heading SD: ``turn_share``, or ``share`` if None."""
+    return share if turn_share is None else turn_share
+
+
 def bumped_covariance(u, Q, share: float, lever: float, turn_share: float | None = None) -> np.ndarray:
     """The increment covariance ``Q`` of increment ``u`` = [dx, dy, dtheta] for a step with the bumper
     pressed: translation SD ``share * (d + lever * |dtheta|)`` in every direction (the wall's normal
@@ -67,7 +72,7 @@ def bumped_covariance(u, Q, share: float, lever: float, turn_share: float | None
     var = (share * (math.hypot(dx, dy) + lever * turn)) ** 2
     Q = np.array(Q, dtype=float)
     Q[:2, :2] += var * np.eye(2)
-    Q[2, 2] += ((share if turn_share is None else turn_share) * turn) ** 2
+    Q[2, 2] += (_heading_share(share, turn_share) * turn) ** 2
     return Q
 
 
@@ -125,7 +130,7 @@ def contact_increment(u, Q, start_normals, end_normals, share: float, lever: flo
     Q[:2, :2] += (share * (removed + lever * turn)) ** 2 * np.eye(2)
     for n, var in new_var:
         Q[:2, :2] += var * np.outer(n, n)
-    Q[2, 2] += ((share if turn_share is None else turn_share) * turn) ** 2
+    Q[2, 2] += (_heading_share(share, turn_share) * turn) ** 2
     u[:2] = t
     return u, Q
 
