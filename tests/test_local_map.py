@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agents.policies import RandomWalk
-from slam_gym.envs.local_map import CHANNELS, COARSENING, MAX_CELLS, LocalMap
+from slam_gym.envs.local_map import CHANNELS, COARSENING, FRONTIER_CHANNEL, MAX_CELLS, LocalMap, channels, frontier_cells
 
 KEYS = ("local_map", "pose_estimate", "ranges")
 
@@ -201,7 +201,58 @@ def test_coarse_scales_reach_farther_and_stay_on_the_walls(make_env):
                                           ({"local_map_size": True}, "local_map_size"),
                                           ({"local_map_scales": 0}, "local_map_scales"),
                                           ({"local_map_scales": 4}, "local_map_scales"),
-                                          ({"local_map_scales": 1.5}, "local_map_scales")])
+                                          ({"local_map_scales": 1.5}, "local_map_scales"),
+                                          ({"local_map_frontiers": 1}, "local_map_frontiers"),
+                                          ({"local_map_frontiers": "yes"}, "local_map_frontiers")])
 def test_bad_local_map_settings_are_named(kwargs, name):
     with pytest.raises(ValueError, match=name):
         gym.make("ScoutSLAM-v0", observation_keys=KEYS, **kwargs)
+
+
+def test_frontier_cells_border_the_unknown_but_not_a_wall_gap():
+    free, obstacle = 1, 2  # the memory's bits (slam_gym.envs.local_map)
+    codes = np.zeros((8, 8), np.uint8)
+    codes[:, :5] = free  # seen floor in columns 0-4, unknown beyond
+    codes[0, :5] = obstacle  # a wall along row 0 with a gap at column 2: unknown behind a ray's miss
+    codes[0, 2] = 0
+    codes[4, 1] = free | 4  # the track bit leaves a cell free
+    fr = frontier_cells(codes)
+    # The open edge (column 4) is the frontier, except next to the wall (rows 0-1);
+    # the cell below the wall's gap touches unknown but lies next to the wall's ends.
+    assert fr[2:, 4].all() and not fr[:2, 4].any()
+    assert not fr[:, :4].any() and not fr[:, 5:].any()
+    # An obstacle cell is never a frontier, even free too; unknown borders at the crop edge are not.
+    codes[5, 4] = free | obstacle
+    assert not frontier_cells(codes)[4:7, 3:5].any()
+    assert not frontier_cells(np.full((4, 4), free, np.uint8)).any()
+
+
+def test_frontier_channel_marks_where_unseen_floor_begins(make_env):
+    """With the oracle pose, every frontier cell lies next to floor the robot has not seen
+    (``CoverageMap``, the ground truth's visibility) and off the walls; the other channels are
+    those of the map without frontiers."""
+    from scipy.spatial import cKDTree
+
+    for layout in ("office", "random"):
+        env = make_env(observation_keys=KEYS, slam=None, layout=layout, local_map_frontiers=True, local_map_scales=2)
+        plain = make_env(observation_keys=KEYS, slam=None, layout=layout, local_map_scales=2)
+        assert env.observation_space["local_map"].shape == (64, 64, 10) and channels(True)[4] == FRONTIER_CHANNEL
+        obs, info = _drive(env, 300, seed=1)
+        reference, _ = _drive(plain, 300, seed=1)
+        assert np.array_equal(obs["local_map"][..., [0, 1, 2, 3, 5, 6, 7, 8]], reference["local_map"])
+        base = env.unwrapped
+        resolution = base.configs.env.local_map_resolution
+        points = _world_points(obs["local_map"], 4, info["true_pose"], resolution)
+        assert len(points) > 20
+        grid, coverage = base.coverage.grid, base.coverage
+        rows, cols = np.nonzero(grid.reachable & ~coverage.seen)
+        to_unseen, _ = cKDTree(grid.cell_centres(rows, cols)).query(points)
+        assert to_unseen.max() <= 2.5 * resolution, to_unseen.max()
+        walls = np.asarray(base.world.walls, dtype=float)
+        assert _distance_to_walls(points, walls).min() > base.configs.world.wall_thickness / 2 + 0.75 * resolution
+        # Free cells off the frontier mostly lie deep in seen floor.
+        inner = (obs["local_map"][..., 0] > 0) & (obs["local_map"][..., 4] == 0)
+        masked = obs["local_map"].copy()
+        masked[..., 0] = 255 * inner
+        to_unseen, _ = cKDTree(grid.cell_centres(rows, cols)).query(_world_points(masked, 0, info["true_pose"], resolution))
+        assert np.median(to_unseen) > 3 * resolution

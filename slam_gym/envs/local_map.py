@@ -22,8 +22,16 @@ where the robot believed it was), under ``slam=None`` (oracle pose) it is exact 
 and after a relocation the memory stays where it was drawn. The memory grid grows (doubling) to
 hold whatever the estimate reaches, so its cost does not depend on the building's size.
 
-Layout: ``(size, size, 4 * scales)`` uint8, values 0 or 255; channels ``4k .. 4k + 3`` are scale
-``k``'s ``CHANNELS``. Row 0 is the far
+With ``frontiers`` on, each view adds a fifth channel, ``frontier``: free cells of that view
+4-adjacent to an unknown cell (neither free nor obstacle) and with no obstacle among their 8
+neighbours, so that gaps between a wall's sparse ray ends do not read as frontiers (Yamauchi,
+"A frontier-based approach for autonomous exploration", CIRA 1997: the boundary between seen
+floor and unseen space, where exploring goes next). It is drawn from the crop alone: a cell on
+the crop's edge is a frontier only through its neighbours inside the crop. A policy can learn
+this boundary from the free and obstacle channels; drawing it saves the CNN that work.
+
+Layout: ``(size, size, C * scales)`` uint8, values 0 or 255, with ``C = len(channels(frontiers))``
+(4, or 5 with frontiers); channels ``Ck .. Ck + C - 1`` are scale ``k``'s. Row 0 is the far
 ahead edge, the last column the robot's right; the robot stands at the centre (between cells
 ``size/2 - 1`` and ``size/2``), ``resolution`` metres per cell.
 """
@@ -35,6 +43,7 @@ import numpy as np
 from slam_gym import validation as check
 
 CHANNELS = ("free", "obstacle", "track", "features")
+FRONTIER_CHANNEL = "frontier"  # the fifth channel of each view with ``frontiers`` on
 RAY_STRIDE = 2  # every 2nd ring-camera column: 128 rays, about one cell apart at 3 m
 _INITIAL_CELLS = 128  # the memory's first side length; it doubles when the estimate leaves it
 MAX_CELLS = 8192  # the memory's largest side (1.2 km at 0.15 m); what falls beyond is not drawn
@@ -47,6 +56,11 @@ _FREE, _OBSTACLE, _TRACK = np.uint8(1), np.uint8(2), np.uint8(4)  # bits of a me
 _CHANNELS_OF = np.array([[255 * ((code >> bit) & 1) for bit in range(3)] + [0] for code in range(8)], np.uint8)
 
 
+def channels(frontiers: bool = False) -> tuple[str, ...]:
+    """The channel names of one view: ``CHANNELS``, and ``FRONTIER_CHANNEL`` with ``frontiers``."""
+    return CHANNELS + ((FRONTIER_CHANNEL,) if frontiers else ())
+
+
 class LocalMap:
     """One episode's memory grid and its egocentric crop.
 
@@ -57,12 +71,14 @@ class LocalMap:
     sensor_range : how far along a ray cells are marked (the feature sensor's range, like coverage).
     ray_angles : (R,) the rays' directions relative to the heading (radians).
     scales : how many views, each ``COARSENING`` times coarser than the last (1 to ``MAX_SCALES``).
+    frontiers : add each view's ``frontier`` channel (the module docstring).
     """
 
     def __init__(self, size: int, resolution: float, sensor_range: float, ray_angles: np.ndarray,
-                 scales: int = 1):
+                 scales: int = 1, frontiers: bool = False):
         self.size, self.resolution, self.sensor_range = int(size), float(resolution), float(sensor_range)
         self.scales = check.integer("scales", scales, 1, MAX_SCALES)
+        self.frontiers = bool(check.flag("frontiers", frontiers))
         angles = np.asarray(ray_angles, dtype=float)
         self._ray_cos, self._ray_sin = np.cos(angles), np.sin(angles)
         # Samples one cell apart along a ray (in cells): a cell a diagonal ray steps over is
@@ -122,7 +138,7 @@ class LocalMap:
             grid.reshape(-1)[(rows // step) * grid.shape[0] + cols // step] |= bit
 
     def observation(self, pose, features: np.ndarray) -> np.ndarray:
-        """The ``(size, size, 4 * scales)`` uint8 crops around the estimated ``pose``, heading up,
+        """The ``(size, size, C * scales)`` uint8 crops around the estimated ``pose``, heading up,
         with the estimated ``features`` (n, 2), map frame."""
         views = [self._crop(self.memory, self.resolution, pose, features)]
         for k, grid in enumerate(self.coarse, start=1):
@@ -130,7 +146,7 @@ class LocalMap:
         return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
 
     def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray) -> np.ndarray:
-        """One scale's ``(size, size, 4)`` crop of ``memory`` (cells of ``resolution``, sharing
+        """One scale's ``(size, size, C)`` crop of ``memory`` (cells of ``resolution``, sharing
         ``origin``)."""
         x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
         c, s = np.cos(theta), np.sin(theta)
@@ -154,7 +170,11 @@ class LocalMap:
             k = np.floor(half - left / resolution).astype(np.intp)
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
-        return out.reshape(self.size, self.size, 4)
+        out = out.reshape(self.size, self.size, 4)
+        if not self.frontiers:
+            return out
+        frontier = 255 * frontier_cells(codes.reshape(self.size, self.size)).astype(np.uint8)
+        return np.concatenate([out, frontier[:, :, None]], axis=2)
 
     @staticmethod
     def _holds(n: int, rows: np.ndarray, cols: np.ndarray) -> bool:
@@ -178,6 +198,24 @@ class LocalMap:
             self.coarse = [_grown(grid) for grid in self.coarse]
             self.origin = self.origin - 0.5 * n * self.resolution
             n *= 2
+
+
+def frontier_cells(codes: np.ndarray) -> np.ndarray:
+    """(S, S) bool: the cells of a crop's memory ``codes`` (bits ``_FREE | _OBSTACLE | _TRACK``)
+    that are free, 4-adjacent to an unknown cell and without an obstacle among their 8
+    neighbours or themselves (the module docstring)."""
+    known = (codes & (_FREE | _OBSTACLE)) != 0
+    obstacle = (codes & _OBSTACLE) != 0
+    unknown = ~known
+    near_unknown = np.zeros_like(unknown)
+    near_unknown[1:] |= unknown[:-1]
+    near_unknown[:-1] |= unknown[1:]
+    near_unknown[:, 1:] |= unknown[:, :-1]
+    near_unknown[:, :-1] |= unknown[:, 1:]
+    padded = np.pad(obstacle, 1)
+    across = padded[:, :-2] | padded[:, 1:-1] | padded[:, 2:]  # the 3 x 3 dilation, one axis at a time
+    near_obstacle = across[:-2] | across[1:-1] | across[2:]
+    return ((codes & _FREE) != 0) & near_unknown & ~near_obstacle
 
 
 def _grown(grid: np.ndarray) -> np.ndarray:

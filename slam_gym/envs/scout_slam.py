@@ -72,11 +72,12 @@ class ScoutSLAMEnv(gym.Env):
     | features | Box((4 K,), float32) | K padded scan rows [range, bearing, bar angle, bar length] |
     | features_mask | Box(0, 1, (K,), int8) | which rows are real detections |
     | ranges (opt-in) | Box(0, 40, (W / 4,), float32) | ring-camera depth every 4th column, from column 0 |
-    | local_map (opt-in) | Box(0, 255, (M, M, 4 L), uint8) | egocentric heading-up map: free, obstacle, track, features |
+    | local_map (opt-in) | Box(0, 255, (M, M, C L), uint8) | egocentric heading-up map: free, obstacle, track, features (, frontier) |
 
     ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m; L is
-    ``local_map_scales``, 1; a second and third view are 4 and 16 times coarser) is drawn only from what the
-    robot knows: its ring readings laid out from the SLAM's pose *estimate*,
+    ``local_map_scales``, 1; a second and third view are 4 and 16 times coarser; C is 4 channels a
+    view, 5 with ``local_map_frontiers=True``, which adds the view's frontier cells: free next to
+    unknown) is drawn only from what the robot knows: its ring readings laid out from the SLAM's pose *estimate*,
     the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
     the estimate and is exact with ``slam=None``.
 
@@ -125,7 +126,8 @@ class ScoutSLAMEnv(gym.Env):
       ``slam_gym.config``);
     - environment (``EnvConfig``): ``observation_keys``, ``flatten_observation``,
       ``reward_exploration``, ``reward_collision``, ``reward_map_error``, ``max_episode_steps``,
-      ``local_map_size``, ``local_map_resolution``, ``local_map_scales``, ``render_mode`` (None, "rgb_array", "human"),
+      ``local_map_size``, ``local_map_resolution``, ``local_map_scales``, ``local_map_frontiers``,
+      ``render_mode`` (None, "rgb_array", "human"),
       ``report_timing``.
 
     ## Reset Arguments
@@ -179,8 +181,8 @@ class ScoutSLAMEnv(gym.Env):
       are merged; ``info`` gained ``slam_lost`` and ``n_duplicate_features`` and the environment
       ``slam_input``, ``slam_seed``, ``slam_start``. Later additions within v0, which leave the
       feature SLAM's estimates as they are (details in ``CHANGELOG.md``): the opt-in
-      ``local_map`` observation with ``local_map_size``, ``local_map_resolution`` and
-      ``local_map_scales``;
+      ``local_map`` observation with ``local_map_size``, ``local_map_resolution``,
+      ``local_map_scales`` and ``local_map_frontiers``;
       ``info["coverage_m2"]`` and ``info["path_length"]``; ``features_mask`` as a 0/1 int8
       ``Box`` (same values) for SB3's wrappers; Dict and flat observations in the space's sorted
       key order, and a flat default without the image; ``metadata["render_fps"]`` = ``1 / dt``;
@@ -261,7 +263,8 @@ class ScoutSLAMEnv(gym.Env):
             self.render()
         if "local_map" in cfg.env.observation_keys:
             self.local_map = LocalMap(cfg.env.local_map_size, cfg.env.local_map_resolution, cfg.sensor.max_range,
-                                      self._camera.ray_angles(0.0)[::RAY_STRIDE], cfg.env.local_map_scales)
+                                      self._camera.ray_angles(0.0)[::RAY_STRIDE], cfg.env.local_map_scales,
+                                      cfg.env.local_map_frontiers)
             self.local_map.reset(out.pose)
             self.local_map.integrate(out.pose, cast[1][::RAY_STRIDE])
         return self._observation(out, rows), info
