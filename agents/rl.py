@@ -26,7 +26,8 @@ The recipe (``train``; ``slam-gym train``):
   ``learning_curve.png``;
 - ``checkpoint.pt`` every ``checkpoint_every`` steps; ``resume=True`` continues from it;
 - ``ppo_model.pt``, the policy at the end, and ``best_model.pt``, the policy with the best mean
-  coverage on the validation seeds (model selection; the reported evaluation runs on other seeds).
+  over the two layouts of the mean coverage on their validation seeds (model selection; the
+  reported evaluation runs on other seeds).
 
 Model files: ``ppo_model.pt`` holds only tensors (the policy's ``state_dict``), read with
 ``torch.load(weights_only=True)``, which cannot run code; ``ppo_model.json`` holds the
@@ -57,9 +58,11 @@ POLICY_TYPES = ("multi", "mlp")
 # (``agents.goal_actions``, as in Active Neural SLAM).
 ACTION_MODES = ("goal", "wheels")
 GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point"}
-# Held out (training seeds its environments with seed .. seed + n_envs - 1); five per layout, as
-# coverage on random buildings varies from seed to seed by about 0.15.
-EVAL_SEEDS = tuple(range(100_000, 100_005))
+# Held out (training seeds its environments with seed .. seed + n_envs - 1). Coverage on random
+# buildings varies from seed to seed by about 0.15 and in the office by about 0.02, so twelve
+# random buildings (a standard error near 0.04) and three office starts; the selection score is
+# the mean of the two layouts' means.
+EVAL_SEEDS = {"office": tuple(range(100_000, 100_003)), "random": tuple(range(100_000, 100_012))}
 # Environment settings of the recipe under any --config: random buildings; a local map with a
 # view 4 times coarser (38 m across), so that a frontier beyond the fine crop is in sight; a
 # wall contact costing about what three steps of average exploration earn.
@@ -208,7 +211,7 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
             "policy_type": policy_type, "policy_kwargs": policy_kwargs, "ppo": ppo_settings, "actions": actions,
             **({"goal": goal, "policy_keys": list(policy_keys)} if actions == "goal" else {}),
             "max_episode_steps": max_episode_steps, "timesteps": timesteps, "seed": seed, "n_envs": n_envs,
-            "eval_every": eval_every, "validation_seeds": list(EVAL_SEEDS),
+            "eval_every": eval_every, "validation_seeds": {layout: list(seeds) for layout, seeds in EVAL_SEEDS.items()},
             **({"minutes": minutes} if minutes is not None else {})}
     callback = _callback(out, kwargs, eval_every, checkpoint_every, max_episode_steps, meta, timesteps, resumed_at,
                          None if minutes is None else 60.0 * minutes)
@@ -333,8 +336,8 @@ def _callback(*args):
         def _evaluate(self) -> None:
             path = os.path.join(self.out, "eval.csv")
             rows = []
-            for layout in ("office", "random"):
-                for seed in EVAL_SEEDS:
+            for layout, seeds in EVAL_SEEDS.items():
+                for seed in seeds:
                     coverage = rollout_coverage(self.model.policy, self.env_kwargs, layout, seed, self.max_steps,
                                                 self.meta["actions"], self.meta.get("policy_keys"),
                                                 self.meta.get("goal"))
@@ -350,7 +353,8 @@ def _callback(*args):
                 self.logger.record(f"eval/coverage_{row['layout']}_{row['seed']}", row["coverage"])
             # Model selection on the held-out validation seeds (as SB3's EvalCallback keeps its
             # best model): the final evaluation uses other seeds still.
-            mean = float(np.mean([row["coverage"] for row in rows]))
+            mean = float(np.mean([np.mean([row["coverage"] for row in rows if row["layout"] == layout])
+                                  for layout in EVAL_SEEDS]))
             best = os.path.join(self.out, "best_model.pt")
             if mean > _best_so_far(best):
                 save_policy(self.model.policy, best, {**self.meta, "selected_at": self.env_steps,

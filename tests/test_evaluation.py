@@ -128,7 +128,7 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
                  "learning_curve.png"):
         assert (out / name).is_file(), name
     evaluated = (out / "eval.csv").read_text().splitlines()
-    rows_per_evaluation = 2 * len(EVAL_SEEDS)  # office and random buildings
+    rows_per_evaluation = sum(len(seeds) for seeds in EVAL_SEEDS.values())  # office and random buildings
     assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + rows_per_evaluation
     # the run ends at the first update past its budget: one evaluation, at 512 steps or just past
     assert 512 <= json.loads((out / "best_model.json").read_text())["selected_at"] < 1024
