@@ -96,7 +96,7 @@ class EnvConfig:
     local_map_size: cells per side of the ``local_map`` observation (even, 8 to 256).
     local_map_resolution: metres per ``local_map`` cell (0.02 to 2).
     local_map_scales: views the ``local_map`` stacks (1 to 3), each 4 times coarser than the
-        last, 4 channels each (``slam_gym.envs.local_map``).
+        last, 4 channels each, 5 with ``local_map_frontiers`` (``slam_gym.envs.local_map``).
     local_map_frontiers: add a fifth channel to each ``local_map`` view, its frontier cells (free
         next to unknown, ``slam_gym.envs.local_map``).
     render_mode: None, "rgb_array" (top-down frame with the ring strip) or "human" (a window).
@@ -140,7 +140,8 @@ class EnvConfig:
                            check.number("local_map_resolution", self.local_map_resolution, 0.02, 2.0))
         check.integer("local_map_scales", self.local_map_scales, 1, 3)
         object.__setattr__(self, "local_map_scales", int(self.local_map_scales))
-        object.__setattr__(self, "local_map_frontiers", bool(check.flag("local_map_frontiers", self.local_map_frontiers)))
+        frontiers = check.flag("local_map_frontiers", self.local_map_frontiers)
+        object.__setattr__(self, "local_map_frontiers", bool(frontiers))
         check.choice("render_mode", self.render_mode, RENDER_MODES)
         check.flag("report_timing", self.report_timing)
 

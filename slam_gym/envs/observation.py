@@ -46,7 +46,8 @@ class ObservationBuilder:
             # A 0/1 Box rather than MultiBinary: SB3's VecNormalize and VecFrameStack take Boxes only.
             "features_mask": spaces.Box(0, 1, (k,), np.int8),
             "ranges": spaces.Box(0.0, configs.camera.max_range, (w // RANGES_STRIDE,), np.float32),
-            "local_map": spaces.Box(0, 255, (m, m, len(local_map_channels(configs.env.local_map_frontiers)) * configs.env.local_map_scales), np.uint8),
+            "local_map": spaces.Box(0, 255, (m, m, len(local_map_channels(configs.env.local_map_frontiers))
+                                             * configs.env.local_map_scales), np.uint8),
         }
         self.dict_space = spaces.Dict({key: every[key] for key in configs.env.observation_keys})
         self.keys = tuple(self.dict_space.spaces)  # the space's (sorted) order
