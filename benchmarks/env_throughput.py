@@ -2,8 +2,8 @@
 
 CarRacing-v3 (Box2D physics with a 96x96 image observation) is the peer: our goal is at least
 5x its rate with the camera and the SLAM on, and 4x with the ``local_map`` observation added
-(issue 13's goal for exploration agents), alone and as the training recipe draws it (two views
-with frontier channels). Both step with seeded random actions. The machine is
+(issue 13's goal for exploration agents): one view, the training recipe's two
+(``agents.rl.TRAIN_CONFIG``), and two with frontier channels. Both step with seeded random actions. The machine is
 shared, and its speed drifts by tens of percent within a minute, so the two are measured in
 alternating rounds (``--rounds`` of ``--seconds / --rounds`` each) and on this process's CPU time
 (time the scheduler hands to other tenants does not count against either): the script prints each
@@ -80,6 +80,8 @@ def main() -> None:
     configs = {  # name: (keywords, goal ratio)
         "default (slam=ekf)": ({}, 5.0),
         "default + local_map": ({"observation_keys": OBSERVATION_KEYS + ("local_map",)}, 4.0),
+        "+ local_map, 2 views (recipe)": ({"observation_keys": OBSERVATION_KEYS + ("local_map",),
+                                           "local_map_scales": 2}, 4.0),
         "+ local_map, 2 views, frontiers": ({"observation_keys": OBSERVATION_KEYS + ("local_map",),
                                              "local_map_scales": 2, "local_map_frontiers": True}, 4.0),
         "slam=appearance": ({"slam": "appearance"}, 5.0),

@@ -28,7 +28,9 @@ neighbours, so that gaps between a wall's sparse ray ends do not read as frontie
 "A frontier-based approach for autonomous exploration", CIRA 1997: the boundary between seen
 floor and unseen space, where exploring goes next). It is drawn from the crop alone: a cell on
 the crop's edge is a frontier only through its neighbours inside the crop. A policy can learn
-this boundary from the free and obstacle channels; drawing it saves the CNN that work.
+this boundary from the free and obstacle channels; drawing it saves the CNN that work. It costs
+about 0.07 ms per view: the environment with two views runs at 4.2x CarRacing-v3, with their
+frontiers at 3.9x (``python benchmarks/env_throughput.py --seconds 20 --rounds 20``).
 
 Layout: ``(size, size, C * scales)`` uint8, values 0 or 255, with ``C = len(channels(frontiers))``
 (4, or 5 with frontiers); channels ``Ck .. Ck + C - 1`` are scale ``k``'s. Row 0 is the far
@@ -54,6 +56,7 @@ MAX_SCALES = 3  # coarse grids stay aligned on doubling while COARSENING ** (MAX
 _FREE, _OBSTACLE, _TRACK = np.uint8(1), np.uint8(2), np.uint8(4)  # bits of a memory cell
 # A memory cell's bits -> its (free, obstacle, track, features) channels, 0 or 255.
 _CHANNELS_OF = np.array([[255 * ((code >> bit) & 1) for bit in range(3)] + [0] for code in range(8)], np.uint8)
+_CHANNELS_WITH_FRONTIER_OF = np.hstack([_CHANNELS_OF, np.zeros((8, 1), np.uint8)])  # the frontier column is drawn after
 
 
 def channels(frontiers: bool = False) -> tuple[str, ...]:
@@ -161,7 +164,7 @@ class LocalMap:
             keep = (rows >= 0) & (rows < n) & (cols >= 0) & (cols < n)
             codes = np.zeros(len(rows), np.uint8)
             codes[keep] = memory[rows[keep].astype(np.intp), cols[keep].astype(np.intp)]
-        out = np.take(_CHANNELS_OF, codes, axis=0)  # (S*S, 4)
+        out = np.take(_CHANNELS_WITH_FRONTIER_OF if self.frontiers else _CHANNELS_OF, codes, axis=0)  # (S*S, C)
         if len(features):
             dx, dy = features[:, 0] - x, features[:, 1] - y
             forward, left = c * dx + s * dy, -s * dx + c * dy
@@ -170,11 +173,10 @@ class LocalMap:
             k = np.floor(half - left / resolution).astype(np.intp)
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
-        out = out.reshape(self.size, self.size, 4)
-        if not self.frontiers:
-            return out
-        frontier = 255 * frontier_cells(codes.reshape(self.size, self.size)).astype(np.uint8)
-        return np.concatenate([out, frontier[:, :, None]], axis=2)
+        if self.frontiers:
+            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size)).ravel()
+            out[:, 4] *= 255
+        return out.reshape(self.size, self.size, out.shape[1])
 
     @staticmethod
     def _holds(n: int, rows: np.ndarray, cols: np.ndarray) -> bool:
@@ -204,18 +206,19 @@ def frontier_cells(codes: np.ndarray) -> np.ndarray:
     """(S, S) bool: the cells of a crop's memory ``codes`` (bits ``_FREE | _OBSTACLE | _TRACK``)
     that are free, 4-adjacent to an unknown cell and without an obstacle among their 8
     neighbours or themselves (the module docstring)."""
-    known = (codes & (_FREE | _OBSTACLE)) != 0
-    obstacle = (codes & _OBSTACLE) != 0
-    unknown = ~known
+    unknown = ~(codes & (_FREE | _OBSTACLE)).astype(bool)
     near_unknown = np.zeros_like(unknown)
-    near_unknown[1:] |= unknown[:-1]
+    near_unknown[1:] = unknown[:-1]
     near_unknown[:-1] |= unknown[1:]
     near_unknown[:, 1:] |= unknown[:, :-1]
     near_unknown[:, :-1] |= unknown[:, 1:]
-    padded = np.pad(obstacle, 1)
-    across = padded[:, :-2] | padded[:, 1:-1] | padded[:, 2:]  # the 3 x 3 dilation, one axis at a time
-    near_obstacle = across[:-2] | across[1:-1] | across[2:]
-    return ((codes & _FREE) != 0) & near_unknown & ~near_obstacle
+    padded = np.zeros((codes.shape[0] + 2, codes.shape[1] + 2), bool)
+    padded[1:-1, 1:-1] = codes & _OBSTACLE
+    across = padded[:, :-2] | padded[:, 1:-1]  # the 3 x 3 dilation, one axis at a time
+    across |= padded[:, 2:]
+    near_obstacle = across[:-2] | across[1:-1]
+    near_obstacle |= across[2:]
+    return (codes & _FREE).astype(bool) & near_unknown & ~near_obstacle
 
 
 def _grown(grid: np.ndarray) -> np.ndarray:
