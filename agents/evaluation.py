@@ -223,9 +223,12 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+_PYTHON_LITERALS = {"True": True, "False": False, "None": None}
+
+
 def parse_config(text: str) -> dict:
-    """'key=value,key=value' with values parsed as JSON where possible (numbers, null, true, [lists]);
-    lists become tuples (``camera_shape=[36,64]``)."""
+    """'key=value,key=value' with values parsed as JSON where possible (numbers, null, true, [lists]),
+    and Python's True, False and None as well; lists become tuples (``camera_shape=[36,64]``)."""
     import re
 
     config = {}
@@ -234,6 +237,9 @@ def parse_config(text: str) -> dict:
         if "=" not in item:
             raise ValueError(f"--config {text!r}: expected key=value, got {item!r}")
         key, value = item.split("=", 1)
+        if value in _PYTHON_LITERALS:
+            config[key] = _PYTHON_LITERALS[value]
+            continue
         try:
             parsed = json.loads(value)
         except json.JSONDecodeError:

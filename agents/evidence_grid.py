@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 from slam_gym import validation as check
+from slam_gym.frontiers import frontier_mask
 
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 MAX_CELLS = 4096  # a side; 16 M cells of one byte
@@ -90,10 +91,8 @@ class EvidenceGrid:
     def frontier(self, blocked: np.ndarray | None = None) -> np.ndarray:
         """Frontier cells: free, not ``blocked`` (default ``self.blocked()``), and 4-adjacent to an
         unknown cell (Yamauchi 1997)."""
-        from scipy import ndimage
-
         blocked = self.blocked() if blocked is None else blocked
-        return (self.grid == FREE) & ~blocked & ndimage.binary_dilation(self.grid == UNKNOWN)
+        return frontier_mask(self.grid == FREE, self.grid == UNKNOWN, blocked)
 
 
 def breadth_first(start: tuple[int, int], passable: np.ndarray, stop=None,

@@ -26,8 +26,8 @@ The recipe (``train``; ``slam-gym train``):
   ``learning_curve.png``;
 - ``checkpoint.pt`` every ``checkpoint_every`` steps; ``resume=True`` continues from it;
 - ``ppo_model.pt``, the policy at the end, and ``best_model.pt``, the policy with the best mean
-  over the two layouts of the mean coverage on their validation seeds (model selection; the
-  reported evaluation runs on other seeds).
+  of the per-layout mean coverages on ``EVAL_SEEDS`` (model selection; the reported evaluation
+  runs on other seeds).
 
 Model files: ``ppo_model.pt`` holds only tensors (the policy's ``state_dict``), read with
 ``torch.load(weights_only=True)``, which cannot run code; ``ppo_model.json`` holds the
@@ -569,7 +569,8 @@ class PPOPolicy:
             space = spaces.Dict({k: space.spaces[k] for k in self.policy_keys})
         if _policy_space(space) != self.policy.observation_space:
             raise ValueError(f"the environment's observation space {space} is not the model's "
-                             f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales or camera_shape differs)")
+                             f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales, "
+                             "local_map_frontiers or camera_shape differs)")
 
     def reset(self, seed: int | None = None) -> None:
         if self.follower is not None:

@@ -131,7 +131,13 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     rows_per_evaluation = sum(len(seeds) for seeds in EVAL_SEEDS.values())  # office and random buildings
     assert evaluated[0] == "timesteps,layout,seed,coverage" and len(evaluated) == 1 + rows_per_evaluation
     # the run ends at the first update past its budget: one evaluation, at 512 steps or just past
-    assert 512 <= json.loads((out / "best_model.json").read_text())["selected_at"] < 1024
+    best = json.loads((out / "best_model.json").read_text())
+    assert 512 <= best["selected_at"] < 1024
+    # the selection score weighs the two layouts alike, however many seeds each has
+    rows = [line.split(",") for line in evaluated[1:]]
+    by_layout = {layout: [float(r[3]) for r in rows if r[1] == layout] for layout in EVAL_SEEDS}
+    assert best["validation_coverage"] == pytest.approx(np.mean([np.mean(v) for v in by_layout.values()]))
+    assert best["validation_seeds"] == {layout: list(seeds) for layout, seeds in EVAL_SEEDS.items()}
     assert main(["train", "--timesteps", "1024", "--resume"] + fast) == 0  # continues to 1024 in all
     assert json.loads((out / "ppo_model.json").read_text())["timesteps"] == 1024
     assert len((out / "eval.csv").read_text().splitlines()) == 1 + 2 * rows_per_evaluation
@@ -287,3 +293,12 @@ def test_unknown_or_bad_goal_settings_are_refused_before_training(tmp_path):
     with pytest.raises(ValueError, match="target"):
         rl.train(64, 0, str(tmp_path / "b"), n_envs=1, goal={"target": "nearest"})
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_config_values_parse_as_json_or_python_literals():
+    from agents.evaluation import parse_config
+
+    text = "local_map_frontiers=True,slam=None,flatten_observation=false,camera_shape=[36,64],layout=random"
+    assert parse_config(text) == {
+        "local_map_frontiers": True, "slam": None, "flatten_observation": False, "camera_shape": (36, 64),
+        "layout": "random"}

@@ -225,6 +225,16 @@ def test_frontier_cells_border_the_unknown_but_not_a_wall_gap():
     codes[5, 4] = free | obstacle
     assert not frontier_cells(codes)[4:7, 3:5].any()
     assert not frontier_cells(np.full((4, 4), free, np.uint8)).any()
+    # Only a diagonal neighbour unknown: not a frontier (4-adjacency).
+    diagonal = np.full((5, 5), free, np.uint8)
+    diagonal[0, 0] = 0
+    assert not frontier_cells(diagonal)[1, 1] and frontier_cells(diagonal)[0, 1]
+    # A coarse view (wall_gaps=False) keeps a free cell beside an obstacle, never the obstacle.
+    codes = np.zeros((4, 4), np.uint8)
+    codes[:, :2] = free
+    codes[0, 1] = free | obstacle
+    assert frontier_cells(codes, wall_gaps=False)[1:, 1].all() and not frontier_cells(codes, wall_gaps=False)[0, 1]
+    assert not frontier_cells(codes)[1, 1]
 
 
 def test_frontier_channel_marks_where_unseen_floor_begins(make_env):
@@ -236,22 +246,30 @@ def test_frontier_channel_marks_where_unseen_floor_begins(make_env):
     for layout in ("office", "random"):
         env = make_env(observation_keys=KEYS, slam=None, layout=layout, local_map_frontiers=True, local_map_scales=2)
         plain = make_env(observation_keys=KEYS, slam=None, layout=layout, local_map_scales=2)
-        assert env.observation_space["local_map"].shape == (64, 64, 10) and channels(True)[4] == FRONTIER_CHANNEL
+        per_view = len(channels(True))
+        assert env.observation_space["local_map"].shape == (64, 64, 2 * per_view)
+        frontier = [k * per_view + channels(True).index(FRONTIER_CHANNEL) for k in range(2)]
+        others = [c for c in range(2 * per_view) if c not in frontier]
         obs, info = _drive(env, 300, seed=1)
         reference, _ = _drive(plain, 300, seed=1)
-        assert np.array_equal(obs["local_map"][..., [0, 1, 2, 3, 5, 6, 7, 8]], reference["local_map"])
+        assert np.array_equal(obs["local_map"][..., others], reference["local_map"])
         base = env.unwrapped
         resolution = base.configs.env.local_map_resolution
-        points = _world_points(obs["local_map"], 4, info["true_pose"], resolution)
+        points = _world_points(obs["local_map"], frontier[0], info["true_pose"], resolution)
         assert len(points) > 20
         grid, coverage = base.coverage.grid, base.coverage
         rows, cols = np.nonzero(grid.reachable & ~coverage.seen)
-        to_unseen, _ = cKDTree(grid.cell_centres(rows, cols)).query(points)
+        unseen = cKDTree(grid.cell_centres(rows, cols))
+        to_unseen, _ = unseen.query(points)
         assert to_unseen.max() <= 2.5 * resolution, to_unseen.max()
         walls = np.asarray(base.world.walls, dtype=float)
         assert _distance_to_walls(points, walls).min() > base.configs.world.wall_thickness / 2 + 0.75 * resolution
+        # The coarse view's frontier cells (if any) border unseen floor at its own cell size.
+        coarse = _world_points(obs["local_map"], frontier[1], info["true_pose"], COARSENING * resolution)
+        if len(coarse):
+            assert unseen.query(coarse)[0].max() <= 2.5 * COARSENING * resolution
         # Free cells off the frontier mostly lie deep in seen floor.
-        inner = (obs["local_map"][..., 0] > 0) & (obs["local_map"][..., 4] == 0)
+        inner = (obs["local_map"][..., 0] > 0) & (obs["local_map"][..., frontier[0]] == 0)
         masked = obs["local_map"].copy()
         masked[..., 0] = 255 * inner
         to_unseen, _ = cKDTree(grid.cell_centres(rows, cols)).query(_world_points(masked, 0, info["true_pose"], resolution))

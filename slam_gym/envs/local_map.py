@@ -22,15 +22,15 @@ where the robot believed it was), under ``slam=None`` (oracle pose) it is exact 
 and after a relocation the memory stays where it was drawn. The memory grid grows (doubling) to
 hold whatever the estimate reaches, so its cost does not depend on the building's size.
 
-With ``frontiers`` on, each view adds a fifth channel, ``frontier``: free cells of that view
-4-adjacent to an unknown cell (neither free nor obstacle) and with no obstacle among their 8
-neighbours, so that gaps between a wall's sparse ray ends do not read as frontiers (Yamauchi,
-"A frontier-based approach for autonomous exploration", CIRA 1997: the boundary between seen
-floor and unseen space, where exploring goes next). It is drawn from the crop alone: a cell on
-the crop's edge is a frontier only through its neighbours inside the crop. A policy can learn
-this boundary from the free and obstacle channels; drawing it saves the CNN that work. It costs
-about 0.07 ms per view: the environment with two views runs at 4.2x CarRacing-v3, with their
-frontiers at 3.9x (``python benchmarks/env_throughput.py --seconds 20 --rounds 20``).
+With ``frontiers`` on, each view adds a fifth channel, ``frontier`` (``slam_gym.frontiers``,
+Yamauchi 1997: the boundary between seen floor and unseen space, where exploring goes next):
+free cells of that view that are not obstacles and are 4-adjacent to an unknown cell (neither
+free nor obstacle); in the fine view also with no obstacle among their 8 neighbours, so that
+gaps between a wall's sparse ray ends do not read as frontiers (a coarse cell holding any
+obstacle is one, which closes those gaps). It is drawn from the crop alone: a cell on the crop's
+edge is a frontier only through its neighbours inside the crop. A policy can learn this
+boundary from the free and obstacle channels; drawing it saves the CNN that work, at about
+0.07 ms per view (``docs/results.md``, environment throughput).
 
 Layout: ``(size, size, C * scales)`` uint8, values 0 or 255, with ``C = len(channels(frontiers))``
 (4, or 5 with frontiers); channels ``Ck .. Ck + C - 1`` are scale ``k``'s. Row 0 is the far
@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from slam_gym import validation as check
+from slam_gym.frontiers import frontier_mask
 
 CHANNELS = ("free", "obstacle", "track", "features")
 FRONTIER_CHANNEL = "frontier"  # the fifth channel of each view with ``frontiers`` on
@@ -174,7 +175,7 @@ class LocalMap:
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
         if self.frontiers:
-            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size)).ravel()
+            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size), resolution == self.resolution).ravel()
             out[:, 4] *= 255
         return out.reshape(self.size, self.size, out.shape[1])
 
@@ -202,23 +203,21 @@ class LocalMap:
             n *= 2
 
 
-def frontier_cells(codes: np.ndarray) -> np.ndarray:
-    """(S, S) bool: the cells of a crop's memory ``codes`` (bits ``_FREE | _OBSTACLE | _TRACK``)
-    that are free, 4-adjacent to an unknown cell and without an obstacle among their 8
-    neighbours or themselves (the module docstring)."""
-    unknown = ~(codes & (_FREE | _OBSTACLE)).astype(bool)
-    near_unknown = np.zeros_like(unknown)
-    near_unknown[1:] = unknown[:-1]
-    near_unknown[:-1] |= unknown[1:]
-    near_unknown[:, 1:] |= unknown[:, :-1]
-    near_unknown[:, :-1] |= unknown[:, 1:]
-    padded = np.zeros((codes.shape[0] + 2, codes.shape[1] + 2), bool)
-    padded[1:-1, 1:-1] = codes & _OBSTACLE
-    across = padded[:, :-2] | padded[:, 1:-1]  # the 3 x 3 dilation, one axis at a time
-    across |= padded[:, 2:]
-    near_obstacle = across[:-2] | across[1:-1]
-    near_obstacle |= across[2:]
-    return (codes & _FREE).astype(bool) & near_unknown & ~near_obstacle
+def frontier_cells(codes: np.ndarray, wall_gaps: bool = True) -> np.ndarray:
+    """(S, S) bool: the frontier cells (``slam_gym.frontiers``) of a crop's memory ``codes`` (bits
+    ``_FREE | _OBSTACLE | _TRACK``): free, not an obstacle, next to a cell neither free nor
+    obstacle; with ``wall_gaps`` (the fine view), also without an obstacle among their 8
+    neighbours (the module docstring). A coarse cell is an obstacle if any finer cell it covers is,
+    which already closes a wall's gaps, and the 8-neighbour rule would empty its view."""
+    obstacle = (codes & _OBSTACLE).astype(bool)
+    if wall_gaps:
+        padded = np.zeros((codes.shape[0] + 2, codes.shape[1] + 2), bool)
+        padded[1:-1, 1:-1] = obstacle
+        across = padded[:, :-2] | padded[:, 1:-1]  # the 3 x 3 dilation, one axis at a time
+        across |= padded[:, 2:]
+        obstacle = across[:-2] | across[1:-1]
+        obstacle |= across[2:]
+    return frontier_mask((codes & _FREE).astype(bool), ~(codes & (_FREE | _OBSTACLE)).astype(bool), obstacle)
 
 
 def _grown(grid: np.ndarray) -> np.ndarray:
