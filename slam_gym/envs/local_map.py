@@ -144,14 +144,14 @@ class LocalMap:
     def observation(self, pose, features: np.ndarray) -> np.ndarray:
         """The ``(size, size, C * scales)`` uint8 crops around the estimated ``pose``, heading up,
         with the estimated ``features`` (n, 2), map frame."""
-        views = [self._crop(self.memory, self.resolution, pose, features)]
+        views = [self._crop(self.memory, self.resolution, pose, features, fine=True)]
         for k, grid in enumerate(self.coarse, start=1):
-            views.append(self._crop(grid, self.resolution * COARSENING ** k, pose, features))
+            views.append(self._crop(grid, self.resolution * COARSENING ** k, pose, features, fine=False))
         return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
 
-    def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray) -> np.ndarray:
+    def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray, fine: bool) -> np.ndarray:
         """One scale's ``(size, size, C)`` crop of ``memory`` (cells of ``resolution``, sharing
-        ``origin``)."""
+        ``origin``); ``fine``: the finest view, whose frontiers keep off a wall's gaps."""
         x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
         c, s = np.cos(theta), np.sin(theta)
         n = memory.shape[0]
@@ -175,7 +175,7 @@ class LocalMap:
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
         if self.frontiers:
-            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size), resolution == self.resolution).ravel()
+            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size), wall_gaps=fine).ravel()
             out[:, 4] *= 255
         return out.reshape(self.size, self.size, out.shape[1])
 
