@@ -229,12 +229,27 @@ def test_frontier_cells_border_the_unknown_but_not_a_wall_gap():
     diagonal = np.full((5, 5), free, np.uint8)
     diagonal[0, 0] = 0
     assert not frontier_cells(diagonal)[1, 1] and frontier_cells(diagonal)[0, 1]
-    # A coarse view (wall_gaps=False) keeps a free cell beside an obstacle, never the obstacle.
+    # A free cell beside an obstacle is not a frontier, though it borders the unknown.
     codes = np.zeros((4, 4), np.uint8)
     codes[:, :2] = free
     codes[0, 1] = free | obstacle
-    assert frontier_cells(codes, wall_gaps=False)[1:, 1].all() and not frontier_cells(codes, wall_gaps=False)[0, 1]
-    assert not frontier_cells(codes)[1, 1]
+    assert frontier_cells(codes)[2:, 1].all() and not frontier_cells(codes)[:2, 1].any()
+
+
+def test_frontier_memory_is_the_whole_memorys_frontier(make_env):
+    """The frontier bit, updated around each scan, equals the rule applied to the whole memory
+    afterwards; each coarse cell's bit is the OR of the finer cells it covers."""
+    env = make_env(observation_keys=KEYS, layout="random", local_map_frontiers=True, local_map_scales=3)
+    _drive(env, 400, seed=3)
+    local = env.unwrapped.local_map
+    memory = local.memory
+    bit = (memory & 8).astype(bool)
+    assert bit.sum() > 20
+    assert np.array_equal(bit, frontier_cells(memory))
+    for k, grid in enumerate(local.coarse, start=1):
+        step = COARSENING ** k
+        pooled = bit.reshape(grid.shape[0], step, grid.shape[1], step).any(axis=(1, 3))
+        assert np.array_equal((grid & 8).astype(bool), pooled)
 
 
 def test_frontier_channel_marks_where_unseen_floor_begins(make_env):
@@ -265,9 +280,12 @@ def test_frontier_channel_marks_where_unseen_floor_begins(make_env):
         walls = np.asarray(base.world.walls, dtype=float)
         assert _distance_to_walls(points, walls).min() > base.configs.world.wall_thickness / 2 + 0.75 * resolution
         # The coarse view's frontier cells (if any) border unseen floor at its own cell size.
+        # The coarse view pools the fine frontiers: every fine frontier cell lies in a coarse
+        # memory cell that is one, which the rotated crop samples within a coarse cell's diagonal.
         coarse = _world_points(obs["local_map"], frontier[1], info["true_pose"], COARSENING * resolution)
-        if len(coarse):
-            assert unseen.query(coarse)[0].max() <= 2.5 * COARSENING * resolution
+        assert len(coarse) > 0
+        assert unseen.query(coarse)[0].max() <= 2.5 * COARSENING * resolution
+        assert cKDTree(coarse).query(points)[0].max() <= COARSENING * resolution * np.sqrt(2.0)
         # Free cells off the frontier mostly lie deep in seen floor.
         inner = (obs["local_map"][..., 0] > 0) & (obs["local_map"][..., frontier[0]] == 0)
         masked = obs["local_map"].copy()

@@ -23,14 +23,15 @@ and after a relocation the memory stays where it was drawn. The memory grid grow
 hold whatever the estimate reaches, so its cost does not depend on the building's size.
 
 With ``frontiers`` on, each view adds a fifth channel, ``frontier`` (``slam_gym.frontiers``,
-Yamauchi 1997: the boundary between seen floor and unseen space, where exploring goes next):
-free cells of that view that are not obstacles and are 4-adjacent to an unknown cell (neither
-free nor obstacle); in the fine view also with no obstacle among their 8 neighbours, so that
-gaps between a wall's sparse ray ends do not read as frontiers (a coarse cell holding any
-obstacle is one, which closes those gaps). It is drawn from the crop alone: a cell on the crop's
-edge is a frontier only through its neighbours inside the crop. A policy can learn this
-boundary from the free and obstacle channels; drawing it saves the CNN that work, at about
-0.07 ms per view (``docs/results.md``, environment throughput).
+Yamauchi 1997: the boundary between seen floor and unseen space, where exploring goes next). The
+memory keeps a frontier bit, updated around the pose after every scan: free cells that are not
+obstacles, are 4-adjacent to an unknown cell (neither free nor obstacle) and have no obstacle
+among their 8 neighbours, so that gaps between a wall's sparse ray ends do not read as
+frontiers. A coarse cell is a frontier if any finer cell it covers is (pooled like the other
+channels), so the coarse views show the frontiers beyond the fine crop: a doorway's coarse cells
+hold its frame and would never be frontiers by the rule itself. A policy can learn this boundary
+from the free and obstacle channels; drawing it saves the CNN that work (its cost:
+``docs/results.md``, environment throughput).
 
 Layout: ``(size, size, C * scales)`` uint8, values 0 or 255, with ``C = len(channels(frontiers))``
 (4, or 5 with frontiers); channels ``Ck .. Ck + C - 1`` are scale ``k``'s. Row 0 is the far
@@ -54,10 +55,11 @@ COARSENING = 4  # each coarser scale's cells are this many finer cells a side
 MAX_SCALES = 3  # coarse grids stay aligned on doubling while COARSENING ** (MAX_SCALES - 1) divides _INITIAL_CELLS // 2
 
 
-_FREE, _OBSTACLE, _TRACK = np.uint8(1), np.uint8(2), np.uint8(4)  # bits of a memory cell
-# A memory cell's bits -> its (free, obstacle, track, features) channels, 0 or 255.
-_CHANNELS_OF = np.array([[255 * ((code >> bit) & 1) for bit in range(3)] + [0] for code in range(8)], np.uint8)
-_CHANNELS_WITH_FRONTIER_OF = np.hstack([_CHANNELS_OF, np.zeros((8, 1), np.uint8)])  # the frontier column is drawn after
+_FREE, _OBSTACLE, _TRACK, _FRONTIER = np.uint8(1), np.uint8(2), np.uint8(4), np.uint8(8)  # bits of a memory cell
+# A memory cell's bits -> its (free, obstacle, track, features, frontier) channels, 0 or 255.
+_CHANNELS_WITH_FRONTIER_OF = np.array([[255 * ((code >> bit) & 1) for bit in range(3)] + [0, 255 * ((code >> 3) & 1)]
+                                       for code in range(16)], np.uint8)
+_CHANNELS_OF = np.ascontiguousarray(_CHANNELS_WITH_FRONTIER_OF[:, :4])
 
 
 def channels(frontiers: bool = False) -> tuple[str, ...]:
@@ -101,7 +103,7 @@ class LocalMap:
     def reset(self, position) -> None:
         """Clear the memory, centring a new grid on ``position`` (the start estimate)."""
         n = _INITIAL_CELLS
-        self.memory = np.zeros((n, n), dtype=np.uint8)  # bits _FREE | _OBSTACLE | _TRACK; [row = y, col = x]
+        self.memory = np.zeros((n, n), dtype=np.uint8)  # bits _FREE | _OBSTACLE | _TRACK | _FRONTIER; [row = y, col = x]
         # Scale k's memory: one cell per COARSENING**k fine cells a side, sharing the fine origin.
         self.coarse = [np.zeros((n // COARSENING ** k,) * 2, dtype=np.uint8) for k in range(1, self.scales)]
         self.origin = np.asarray(position, dtype=float)[:2] - 0.5 * n * self.resolution
@@ -131,6 +133,34 @@ class LocalMap:
                 keep = (rs >= 1) & (rs < n - 1) & (cs >= 1) & (cs < n - 1)
                 rs, cs = rs[keep], cs[keep]
             self._mark(rs.astype(np.intp), cs.astype(np.intp), bit)
+        if self.frontiers:
+            self._update_frontiers(int(row0), int(col0))
+
+    def _update_frontiers(self, row: int, col: int) -> None:
+        """Recompute the frontier bit of every cell a scan from cell (``row``, ``col``) can have
+        changed (its cells, and one ring beyond, whose neighbours they are), and the coarse cells
+        holding them."""
+        n = self.memory.shape[0]
+        reach = int(np.ceil(self.sensor_range / self.resolution)) + 2
+        r0, r1 = max(row - reach, 0), min(row + reach + 1, n)
+        c0, c1 = max(col - reach, 0), min(col + reach + 1, n)
+        if r0 >= r1 or c0 >= c1:  # the pose is beyond a full memory: nothing was drawn
+            return
+        # One more ring of context: a cell's frontier bit depends on its 8 neighbours.
+        lo_r, lo_c = max(r0 - 1, 0), max(c0 - 1, 0)
+        context = self.memory[lo_r:min(r1 + 1, n), lo_c:min(c1 + 1, n)]
+        frontier = frontier_cells(context)[r0 - lo_r:r1 - lo_r, c0 - lo_c:c1 - lo_c]
+        block = self.memory[r0:r1, c0:c1]
+        block &= ~_FRONTIER
+        block |= frontier.astype(np.uint8) * _FRONTIER
+        for k, grid in enumerate(self.coarse, start=1):
+            step = COARSENING ** k
+            g0, g1, h0, h1 = r0 // step, (r1 - 1) // step + 1, c0 // step, (c1 - 1) // step + 1
+            fine = self.memory[g0 * step:g1 * step, h0 * step:h1 * step] & _FRONTIER
+            pooled = fine.reshape(g1 - g0, step, h1 - h0, step).any(axis=(1, 3))
+            cells = grid[g0:g1, h0:h1]
+            cells &= ~_FRONTIER
+            cells |= pooled.astype(np.uint8) * _FRONTIER
 
     def _mark(self, rows: np.ndarray, cols: np.ndarray, bit: np.uint8) -> None:
         """Set ``bit`` in the fine memory's cells (``rows``, ``cols``) and in the coarse cells
@@ -144,14 +174,14 @@ class LocalMap:
     def observation(self, pose, features: np.ndarray) -> np.ndarray:
         """The ``(size, size, C * scales)`` uint8 crops around the estimated ``pose``, heading up,
         with the estimated ``features`` (n, 2), map frame."""
-        views = [self._crop(self.memory, self.resolution, pose, features, fine=True)]
+        views = [self._crop(self.memory, self.resolution, pose, features)]
         for k, grid in enumerate(self.coarse, start=1):
-            views.append(self._crop(grid, self.resolution * COARSENING ** k, pose, features, fine=False))
+            views.append(self._crop(grid, self.resolution * COARSENING ** k, pose, features))
         return views[0] if len(views) == 1 else np.concatenate(views, axis=2)
 
-    def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray, fine: bool) -> np.ndarray:
+    def _crop(self, memory: np.ndarray, resolution: float, pose, features: np.ndarray) -> np.ndarray:
         """One scale's ``(size, size, C)`` crop of ``memory`` (cells of ``resolution``, sharing
-        ``origin``); ``fine``: the finest view, whose frontiers keep off a wall's gaps."""
+        ``origin``)."""
         x, y, theta = float(pose[0]), float(pose[1]), float(pose[2])
         c, s = np.cos(theta), np.sin(theta)
         n = memory.shape[0]
@@ -174,9 +204,6 @@ class LocalMap:
             k = np.floor(half - left / resolution).astype(np.intp)
             keep = (r >= 0) & (r < self.size) & (k >= 0) & (k < self.size)
             out[r[keep] * self.size + k[keep], 3] = 255
-        if self.frontiers:
-            out[:, 4] = frontier_cells(codes.reshape(self.size, self.size), wall_gaps=fine).ravel()
-            out[:, 4] *= 255
         return out.reshape(self.size, self.size, out.shape[1])
 
     @staticmethod
@@ -203,21 +230,19 @@ class LocalMap:
             n *= 2
 
 
-def frontier_cells(codes: np.ndarray, wall_gaps: bool = True) -> np.ndarray:
-    """(S, S) bool: the frontier cells (``slam_gym.frontiers``) of a crop's memory ``codes`` (bits
-    ``_FREE | _OBSTACLE | _TRACK``): free, not an obstacle, next to a cell neither free nor
-    obstacle; with ``wall_gaps`` (the fine view), also without an obstacle among their 8
-    neighbours (the module docstring). A coarse cell is an obstacle if any finer cell it covers is,
-    which already closes a wall's gaps, and the 8-neighbour rule would empty its view."""
+def frontier_cells(codes: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the frontier cells (``slam_gym.frontiers``) of memory ``codes`` (bits
+    ``_FREE | _OBSTACLE | _TRACK``): free, with no obstacle among their 8 neighbours (nor
+    themselves), next to a cell neither free nor obstacle (the module docstring); beyond the
+    array's edge counts as known."""
     obstacle = (codes & _OBSTACLE).astype(bool)
-    if wall_gaps:
-        padded = np.zeros((codes.shape[0] + 2, codes.shape[1] + 2), bool)
-        padded[1:-1, 1:-1] = obstacle
-        across = padded[:, :-2] | padded[:, 1:-1]  # the 3 x 3 dilation, one axis at a time
-        across |= padded[:, 2:]
-        obstacle = across[:-2] | across[1:-1]
-        obstacle |= across[2:]
-    return frontier_mask((codes & _FREE).astype(bool), ~(codes & (_FREE | _OBSTACLE)).astype(bool), obstacle)
+    padded = np.zeros((codes.shape[0] + 2, codes.shape[1] + 2), bool)
+    padded[1:-1, 1:-1] = obstacle
+    across = padded[:, :-2] | padded[:, 1:-1]  # the 3 x 3 dilation, one axis at a time
+    across |= padded[:, 2:]
+    near_wall = across[:-2] | across[1:-1]
+    near_wall |= across[2:]
+    return frontier_mask((codes & _FREE).astype(bool), ~(codes & (_FREE | _OBSTACLE)).astype(bool), near_wall)
 
 
 def _grown(grid: np.ndarray) -> np.ndarray:
