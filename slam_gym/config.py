@@ -98,7 +98,8 @@ class EnvConfig:
     local_map_scales: views the ``local_map`` stacks (1 to 3), each 4 times coarser than the
         last, 4 channels each, 5 with ``local_map_frontiers`` (``slam_gym.envs.local_map``).
     local_map_frontiers: add a fifth channel to each ``local_map`` view, its frontier cells (free
-        floor next to unknown, away from obstacles; ``slam_gym.envs.local_map``).
+        floor next to unknown, away from obstacles; a coarse view's cell is one if any finer cell
+        it covers is; ``slam_gym.envs.local_map``).
     render_mode: None, "rgb_array" (top-down frame with the ring strip) or "human" (a window).
     report_timing: add wall-clock ``slam_ms`` and ``step_ms`` to info (not deterministic).
     """

@@ -77,7 +77,7 @@ class ScoutSLAMEnv(gym.Env):
     ``local_map`` (M is ``local_map_size``, 64, cells of ``local_map_resolution``, 0.15 m; L is
     ``local_map_scales``, 1; a second and third view are 4 and 16 times coarser; C is 4 channels a
     view, 5 with ``local_map_frontiers=True``, which adds the view's frontier cells: free floor
-    next to unknown, away from obstacles) is drawn only from what the robot knows: its ring readings laid out from the SLAM's pose *estimate*,
+    next to unknown, away from obstacles, pooled into the coarse views) is drawn only from what the robot knows: its ring readings laid out from the SLAM's pose *estimate*,
     the estimated track and the SLAM's mapped features (``slam_gym.envs.local_map``); it drifts with
     the estimate and is exact with ``slam=None``.
 
