@@ -215,3 +215,84 @@ def test_map_error_shrinks_with_reobservation():
     assert len(err_end) >= 40
     assert np.sqrt(np.mean(err_end**2)) < 0.7 * np.sqrt(np.mean(err_first**2))
     assert np.all(var_end < var_first)
+
+
+def _rotation_information(ekf) -> float:
+    """n^T P^-1 n for n = T(x) e_theta (1 on the heading, J q on every position q): the filter's
+    information on a rotation of the whole state about the origin, which relative observations
+    never carry (Barrau and Bonnabel 2015; Huang et al. 2010)."""
+    q = np.vstack([ekf.x[:2], ekf.x[3:].reshape(-1, 2)])
+    turned = np.column_stack([-q[:, 1], q[:, 0]])
+    n = np.concatenate([turned[0], [1.0], turned[1:].ravel()])
+    return float(n @ np.linalg.solve(ekf.P, n))
+
+
+def _drive_known(ekf, world, steps: int, record) -> None:
+    """Drive the synthetic loop with known ids: update on mapped features, map the rest."""
+    pose = world.start_pose()
+    column = {}  # true id -> filter feature index
+    for _ in range(steps):
+        u_true = world.loop_increment()
+        u, Q = world.odometry(u_true)
+        pose = world.move(pose, u_true)
+        ekf.predict(u, Q)
+        z, _, ids = world.scan(pose, clutter_rate=0.0)
+        seen = np.array([i in column for i in ids], bool)
+        if seen.any():
+            ekf.update(np.array([column[i] for i in ids[seen]]), z[seen], world.R)
+        if (~seen).any():
+            for i, j in zip(ids[~seen], ekf.add_features(z[~seen], world.R)):
+                column[i] = j
+        record(ekf)
+
+
+@pytest.mark.parametrize("invariant", [True, False])
+def test_the_invariant_ekf_gains_no_information_on_the_unobservable_rotation(invariant):
+    """Observations of features relative to the robot say nothing about a rotation of the whole
+    map about the origin: with exact odometry, what the filter knows of it is the start pose's
+    prior, however many features it maps and re-observes. The invariant EKF keeps that (to
+    rounding); the standard EKF, linearising at estimates that move, gains information it
+    cannot have (1.5 to 3.3 times the prior over seeds 5-7; its inconsistency)."""
+    world = SynthWorld(np.random.default_rng(5), sigma_b=0.03, clutter_rate=0.0, pd=1.0, odo_frac=(0.0, 0.0, 0.0),
+                       odo_floor=(1e-6, 1e-6, 1e-6))
+    start = world.start_pose()
+    ekf = FeatureEKF(start, np.diag([0.02**2, 0.02**2, 0.05**2]), invariant=invariant)
+    prior = _rotation_information(ekf)
+    ratios = []
+    _drive_known(ekf, world, 400, lambda f: ratios.append(_rotation_information(f) / prior))
+    if invariant:
+        assert 1.0 - 1e-3 <= min(ratios) and max(ratios) <= 1.0 + 1e-6, (min(ratios), max(ratios))
+    else:
+        assert max(ratios) > 1.5, max(ratios)
+
+
+def test_invariant_correction_is_the_additive_one_to_first_order_and_rotates_rigidly():
+    """A small correction moves the state as adding it would, up to second order; a correction that
+    is a rotation of the whole state about the origin (``T(x) e_theta omega``) turns every position
+    by exactly ``omega``, keeping their distances to the origin."""
+    rng = np.random.default_rng(8)
+    base = random_filter(rng)
+    for scale in (1e-3, 1e-4):
+        delta = scale * rng.normal(size=len(base.x))
+        plain, inv = FeatureEKF(base.x[:3]), FeatureEKF(base.x[:3], invariant=True)
+        for f in (plain, inv):
+            f.x, f.P = base.x.copy(), base.P.copy()
+            f._correct(delta)
+        assert np.abs(inv.x - plain.x).max() < 50 * scale**2
+    omega = 0.4
+    q = np.vstack([base.x[:2], base.x[3:].reshape(-1, 2)])
+    turned = np.column_stack([-q[:, 1], q[:, 0]])
+    delta = omega * np.concatenate([turned[0], [1.0], turned[1:].ravel()])
+    inv = FeatureEKF(base.x[:3], invariant=True)
+    inv.x, inv.P = base.x.copy(), base.P.copy()
+    inv._correct(delta)
+    moved = np.vstack([inv.x[:2], inv.x[3:].reshape(-1, 2)])
+    c, s = np.cos(omega), np.sin(omega)
+    np.testing.assert_allclose(moved, q @ np.array([[c, s], [-s, c]]), atol=1e-12)
+    assert inv.x[2] == pytest.approx(wrap_angle(base.x[2] + omega))
+    assert np.array_equal(inv.P, inv.P.T)
+
+
+def test_invariant_and_first_estimates_exclude_each_other():
+    with pytest.raises(ValueError, match="invariant"):
+        FeatureEKF([0.0, 0.0, 0.0], invariant=True, first_estimates=True)

@@ -15,7 +15,7 @@ import pytest
 import slam_gym  # noqa: F401
 from slam_gym.slam import SlipConfig
 from slam_gym.se2 import compose
-from slam_gym.slam.slip import SlipMonitor, bumped_covariance, contact_increment
+from slam_gym.slam.slip import SlipMonitor, bumped_covariance, contact_increment, turn_blocked
 
 
 def test_a_bumped_step_makes_its_travel_and_turn_uncertain_in_every_direction():
@@ -78,6 +78,52 @@ def test_the_heading_share_of_a_contact_is_its_own_setting():
     assert np.array_equal(Q_all[:2, :2], Q_turn[:2, :2])  # the translation keeps the lever of the turn
     Qb = bumped_covariance(np.array([0.0, 0.0, 0.2]), Q, share=1.0, lever=0.06, turn_share=0.1)
     assert np.isclose(Qb[2, 2], 0.02**2)
+
+
+def test_a_body_wedged_between_walls_whose_directions_do_not_turn_has_not_turned():
+    Q = np.zeros((3, 3))
+    wedged = np.array([[-0.9, 0.43], [0.99, -0.12]])  # two walls facing each other, off the body's faces
+    wedged /= np.linalg.norm(wedged, axis=1, keepdims=True)
+    u, Qc = contact_increment([0.0, 0.0, 0.34], Q, wedged, wedged, share=1.0, lever=0.06, turn_share=0.1)
+    tilt = np.pi - np.arctan2(wedged[0, 1], wedged[0, 0])  # the larger angle off a face normal
+    assert u[2] == 0.0 and np.isclose(Qc[2, 2], (0.1 * tilt) ** 2)  # the misalignment's share, not the turn's
+    # The same walls seen turned by -0.34 in the robot frame: the body did turn.
+    c, s = np.cos(-0.34), np.sin(-0.34)
+    turned = wedged @ np.array([[c, s], [-s, c]])
+    assert not turn_blocked(wedged, turned, 0.34)
+    assert contact_increment([0.0, 0.0, 0.34], Q, wedged, turned, share=1.0, lever=0.06)[0][2] == 0.34
+    # One wall, or walls along the body's faces (a face turns with the body), or a small turn: no evidence.
+    assert not turn_blocked(wedged[:1], wedged[:1], 0.34)
+    faces = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    assert not turn_blocked(faces, faces, 0.34)
+    assert not turn_blocked(wedged, wedged, 0.05)
+
+
+def test_the_blocked_turn_rule_agrees_with_the_simulator():
+    """The simulated Scout wedged between walls drops its turn (``robot._slide``) while its
+    encoders count it: over a wall pusher's episode every step the rule calls blocked turned less
+    than a third of its odometric turn, and the rule finds those steps."""
+    from agents.policies import WallPusher
+
+    env = gym.make("ScoutSLAM-v0", fov_deg=68, encoder_noise_deg_s=120, observation_keys=("pose_estimate",),
+                   association="known", feature_distinctiveness="normal", max_episode_steps=1500)
+    policy = WallPusher(seed=23)
+    obs, info = env.reset(seed=23)
+    base = env.unwrapped
+    before, previous = base.slam_input.true_pose.copy(), np.zeros((0, 2))
+    called, stuck = [], []
+    for _ in range(1500):
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+        step = base.slam_input
+        true_turn = float(np.angle(np.exp(1j * (step.true_pose[2] - before[2]))))
+        if turn_blocked(previous, step.contacts, float(step.u[2])):
+            called.append(abs(true_turn) / abs(step.u[2]))
+        if len(previous) >= 2 and abs(step.u[2]) > 0.2 and abs(true_turn) < 0.02:
+            stuck.append(turn_blocked(previous, step.contacts, float(step.u[2])))
+        before, previous = step.true_pose.copy(), step.contacts
+    env.close()
+    assert len(called) >= 3 and max(called) < 1 / 3
+    assert len(stuck) >= 3 and np.mean(stuck) >= 0.8
 
 
 def test_the_simulated_scout_keeps_its_turn_in_wall_contact_within_the_default_heading_noise():

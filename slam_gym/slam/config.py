@@ -518,6 +518,9 @@ class FeatureSLAMConfig:
     first_estimate_jacobians : linearise at first estimates (FEJ-EKF, ``FeatureEKF``): keeps the
         filter consistent with poor odometry; False: the standard EKF's latest estimates.
     joseph : Joseph-form covariance update (slower, tolerant of a suboptimal gain).
+    invariant_ekf : the right-invariant EKF (``FeatureEKF``, Barrau and Bonnabel 2015): corrections
+        applied on the group SE_{1+n}(2) and the covariance re-expressed at the corrected estimate,
+        Jacobians at the latest estimates (``first_estimate_jacobians`` then does not apply).
 
     ``FeatureSLAMConfig.from_dict`` builds one from nested dicts, rejecting unknown keys.
 
@@ -548,6 +551,7 @@ class FeatureSLAMConfig:
     initial_pose_std: tuple = (0.0, 0.0, 0.0)
     first_estimate_jacobians: bool = True
     joseph: bool = False
+    invariant_ekf: bool = False
 
     def __post_init__(self) -> None:
         choice("association", self.association, ASSOCIATIONS)
@@ -558,6 +562,7 @@ class FeatureSLAMConfig:
         object.__setattr__(self, "initial_pose_std", std_triple("initial_pose_std", self.initial_pose_std))
         flag("first_estimate_jacobians", self.first_estimate_jacobians)
         flag("joseph", self.joseph)
+        flag("invariant_ekf", self.invariant_ekf)
 
     @classmethod
     def from_dict(cls, settings: dict) -> "FeatureSLAMConfig":

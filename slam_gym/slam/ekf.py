@@ -118,14 +118,35 @@ class FeatureEKF:
         estimates, which makes the global heading look observable: with poor odometry the filter
         grows overconfident (pose NEES far above its chi-square band) over a long run. Predictions
         of the observations (innovations) always use the latest estimates.
+    invariant : the right-invariant EKF (Barrau and Bonnabel, "An EKF-SLAM algorithm with
+        consistency properties", arXiv:1510.06263, 2015): the state is an element X of the group
+        SE_{1+n}(2) (heading, robot position, feature positions) and the error ``xi`` with
+        ``X_est = Exp(xi) X_true`` lives in its Lie algebra, where a rotation of the whole map
+        about the origin and its translation are the constant directions ``e_theta`` and (``t``
+        on every position) whatever the estimate. Odometry leaves ``xi`` unchanged (F = I) and the
+        observations' Jacobian in ``xi`` has no heading column, so no linearisation point makes
+        those directions look observable (the standard EKF's inconsistency; FEJ's cure instead
+        freezes the linearisation points). ``P`` stays the covariance of the ordinary error
+        ``delta = T(x) xi`` (``delta_theta = xi_theta``, ``delta_q = xi_q + xi_theta J q`` for every
+        position ``q``, ``J`` the 90-degree rotation), so the filter's predict, update and
+        association formulas are the standard ones: the invariant filter differs only where the
+        estimate moves, which applies a correction ``delta`` as ``Exp(T(x)^-1 delta) X`` (a rotation
+        of the whole state about the origin and a translation) and re-expresses ``P`` at the
+        corrected estimate, ``P <- M P M^T``, ``M = T(x+) T(x)^-1 = I + J (q+ - q) e_theta^T``.
+        Excludes ``first_estimates``.
     """
 
-    def __init__(self, pose0, pose_cov0=None, joseph: bool = False, first_estimates: bool = False):
+    def __init__(self, pose0, pose_cov0=None, joseph: bool = False, first_estimates: bool = False,
+                 invariant: bool = False):
         self.x = np.asarray(pose0, dtype=float).reshape(3).copy()
         self.x[2] = wrap_angle(self.x[2])
         self.P = np.zeros((3, 3)) if pose_cov0 is None else np.array(pose_cov0, dtype=float).reshape(3, 3)
         self.joseph = bool(joseph)
         self.first_estimates = bool(first_estimates)
+        self.invariant = bool(invariant)
+        if self.invariant and self.first_estimates:
+            raise ValueError("invariant=True and first_estimates=True exclude each other: the invariant EKF "
+                             "linearises at the latest estimates")
         self.first_means = np.zeros((0, 2))  # (n, 2) each feature's position when added (first_estimates)
         self._predicted_xy = self.x[:2].copy()  # the position the last prediction gave
 
@@ -255,8 +276,7 @@ class FeatureEKF:
         if W.shape[0] != len(self.x):
             raise ValueError(f"prepared update is for a state of size {W.shape[0]}, the filter's is {len(self.x)}: "
                              "prepare it again after adding or removing features")
-        self.x += W @ v
-        self.x[2] = wrap_angle(float(self.x[2]))
+        correction = W @ v
         if self.joseph:
             Rb = block_diagonal(prepared.R, len(prepared.idx))
             K = W @ prepared.Linv
@@ -268,7 +288,35 @@ class FeatureEKF:
             # numpy evaluates A @ A.T with a symmetric rank-k update (syrk) and mirrors the triangle, so
             # W W^T is exactly symmetric and P (exactly symmetric on entry) stays so: no re-symmetrising.
             self.P -= W @ W.T
+        self._correct(correction)
         return float(v @ v)
+
+    def _correct(self, delta: np.ndarray) -> None:
+        """Move the estimate by the correction ``delta`` (N,) of an update: added, or with
+        ``invariant`` applied on the group, ``P`` (already updated) re-expressed at the moved
+        estimate (the class docstring)."""
+        if not self.invariant:
+            self.x += delta
+            self.x[2] = wrap_angle(float(self.x[2]))
+            return
+        omega = float(delta[2])
+        q = np.vstack([self.x[:2], self.x[3:].reshape(-1, 2)])  # every position: the robot's, the features'
+        dq = np.vstack([delta[:2], delta[3:].reshape(-1, 2)])
+        # xi = T(x)^-1 delta: each position's translation part, delta_q - omega J q.
+        rho = dq - omega * np.column_stack([-q[:, 1], q[:, 0]])
+        moved = se2.exp(np.column_stack([rho, np.full(len(q), omega)]))[:, :2]  # V(omega) rho
+        c, s = np.cos(omega), np.sin(omega)
+        shift = np.column_stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]) + moved - q
+        self.x[:2] += shift[0]
+        self.x[2] = wrap_angle(float(self.x[2]) + omega)
+        self.x[3:] += shift[1:].ravel()
+        # P <- M P M^T with M = I + u e_theta^T, u = J (q+ - q) on the position rows (exactly symmetric).
+        u = np.zeros(len(self.x))
+        turned = np.column_stack([-shift[:, 1], shift[:, 0]])
+        u[:2] = turned[0]
+        u[3:] = turned[1:].ravel()
+        heading = self.P[2].copy()
+        self.P += np.outer(u, heading) + np.outer(heading, u) + heading[2] * np.outer(u, u)
 
     def prepare_update(self, idx, z, R, predicted=None) -> "PreparedUpdate | None":
         """Everything ``update`` needs short of changing the state: the innovation covariance
@@ -360,10 +408,10 @@ class FeatureEKF:
         if info == 0:
             Linv, _ = dtrtri(L, lower=1)
             W = PHt @ Linv.T
-            self.x += W @ (Linv @ (self.x[cd] - self.x[ck]))
-            self.x[2] = wrap_angle(float(self.x[2]))
+            correction = W @ (Linv @ (self.x[cd] - self.x[ck]))
             self.P -= W @ W.T
             self.P = 0.5 * (self.P + self.P.T)
+            self._correct(correction)
         self.remove_features(np.array([drop]))
 
     def reset_pose(self, pose, pose_cov) -> None:

@@ -124,7 +124,8 @@ class FeatureSLAM:
             self.rng = rng
         c = self.config
         self.ekf = FeatureEKF(pose0, np.diag(np.square(c.initial_pose_std)), joseph=c.joseph,
-                              first_estimates=c.first_estimate_jacobians)
+                              first_estimates=c.first_estimate_jacobians and not c.invariant_ekf,
+                              invariant=c.invariant_ekf)
         self.table = FeatureTable(c.memory)
         self.detector = KidnapDetector(c.kidnap)
         self.relocation = RelocationSession(c.relocation, self.sensor, identified=c.association == "known")

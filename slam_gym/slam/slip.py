@@ -83,6 +83,24 @@ def _misalignment(normals: np.ndarray) -> float:
     return float(np.max(np.abs(angles - 0.5 * np.pi * np.round(angles / (0.5 * np.pi)))))
 
 
+_SAME_DIRECTION = 0.995  # cosine above which two contact directions are one (5.7 degrees)
+_ON_A_FACE = 0.05  # rad: a contact direction this near a face normal may be the body's own face
+
+
+def turn_blocked(start_normals, end_normals, turn: float) -> bool:
+    """Whether the walls held a step's ``turn`` (rad): the body starts wedged (two or more contact
+    directions), every direction at the step's end is one of the start's unrotated, where the turn
+    would have rotated a wall's normal by -turn in the robot frame, and at least one of them is a
+    wall's own normal, not along a face of the box body (a wall's corner pressing a face gives
+    the face's normal, which turns with the body whatever the body does)."""
+    if len(start_normals) < 2 or len(end_normals) == 0 or math.cos(turn) > _SAME_DIRECTION:
+        return False
+    start = np.asarray(start_normals, dtype=float)
+    if np.any((np.asarray(end_normals, dtype=float) @ start.T).max(axis=1) < _SAME_DIRECTION):
+        return False
+    return _misalignment(start) > _ON_A_FACE
+
+
 def contact_increment(u, Q, start_normals, end_normals, share: float, lever: float,
                       turn_share: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The increment ``u`` = [dx, dy, dtheta] (previous robot frame) and covariance ``Q`` of a step
@@ -98,8 +116,13 @@ def contact_increment(u, Q, start_normals, end_normals, share: float, lever: flo
     a turn against the wall (the footprint's radius ``lever`` times the turn) make the step's motion
     uncertain: translation SD ``share * (removed + lever * (|dtheta| + misalignment))`` in every
     direction and heading SD ``turn_share * (|dtheta| + misalignment)`` (``share`` if None).
+    A body wedged between walls may not turn at all (the simulated Scout's solver then drops the
+    turn): when the bumper shows the walls' directions unrotated over a turning step
+    (``turn_blocked``), the mean turn is zero and only the misalignment adds heading noise.
     """
     u = np.array(u, dtype=float)
+    if turn_blocked(start_normals, end_normals, float(u[2])):
+        u[2] = 0.0
     t = u[:2].copy()
     removed = 0.0
     for n in start_normals:
