@@ -63,6 +63,10 @@ SECTIONS = {
                    [[sys.executable, "{root}/benchmarks/cml_stress.py", "--seeds", "3", "--steps", "2000",
                      "--variant", 'delayed={"candidates":{"new_sightings":2}}',
                      "--variant", 'thin_evidence={"kidnap":{"evidence_threshold":9}}']], [], {}),
+    "wall_pusher_consistency": ("Wall contact with ids known, over 30 seeds (issue 12, item 1)",
+                                [[sys.executable, "{root}/benchmarks/wall_pusher_consistency.py", "--seeds", "0-29"],
+                                 [sys.executable, "{root}/benchmarks/wall_pusher_consistency.py", "--seeds", "0-29",
+                                  "--slam-config", '{"invariant_ekf":false}']], [], {}),
     "frequent_kidnaps": ("Frequent kidnaps to random places, with and without a memory cap",
                          [[sys.executable, "{root}/benchmarks/frequent_kidnaps.py", "--steps", "20000", "--rate", "0.002",
                            "--limits", "none,40"]], [], {}),
@@ -249,7 +253,8 @@ def _policies(folder):
 RENDERERS = {"demo": _demo, "relocation": _relocation, "memory": _memory, "noise_sweep": _noise_sweep,
              "policies": _policies, "env_throughput": _stdout, "ekf_step_cost": _stdout, "cml_stress": _markdown,
              "odometry_consistency": _stdout, "posegraph_vs_gtsam": _stdout, "place_recognition_query": _stdout,
-             "appearance_long_episode": _stdout, "eval_throughput": _stdout, "frequent_kidnaps": _stdout}
+             "appearance_long_episode": _stdout, "eval_throughput": _stdout, "frequent_kidnaps": _stdout,
+             "wall_pusher_consistency": _markdown}
 
 
 def main() -> None:

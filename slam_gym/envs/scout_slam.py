@@ -177,7 +177,8 @@ class ScoutSLAMEnv(gym.Env):
       then changed (the world and the robot run as before under the same actions; the sensor's
       noise draws shift by one scan): the reset scans at the start pose (the reset
       observation holds that scan), wall contacts correct the odometry's mean, the filter uses
-      first-estimate Jacobians, ambiguous observations become candidates and duplicate features
+      first-estimate Jacobians (then the right-invariant EKF, and a body wedged between walls
+      keeps its heading), ambiguous observations become candidates and duplicate features
       are merged; ``info`` gained ``slam_lost`` and ``n_duplicate_features`` and the environment
       ``slam_input``, ``slam_seed``, ``slam_start``. Later additions within v0, which leave the
       feature SLAM's estimates as they are (details in ``CHANGELOG.md``): the opt-in

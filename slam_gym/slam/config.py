@@ -515,12 +515,17 @@ class FeatureSLAMConfig:
     gates, clutter, candidates, merge, memory, kidnap, relocation, slip, noise : the groups above
         (instances or dicts).
     initial_pose_std : SD (x, y, theta) of the start pose; zeros define the map frame by it.
-    first_estimate_jacobians : linearise at first estimates (FEJ-EKF, ``FeatureEKF``): keeps the
-        filter consistent with poor odometry; False: the standard EKF's latest estimates.
+    first_estimate_jacobians : with ``invariant_ekf=False``, linearise at first estimates
+        (FEJ-EKF, ``FeatureEKF``), which keeps the filter consistent with poor odometry; False:
+        the standard EKF's latest estimates.
     joseph : Joseph-form covariance update (slower, tolerant of a suboptimal gain).
-    invariant_ekf : the right-invariant EKF (``FeatureEKF``, Barrau and Bonnabel 2015): corrections
-        applied on the group SE_{1+n}(2) and the covariance re-expressed at the corrected estimate,
-        Jacobians at the latest estimates (``first_estimate_jacobians`` then does not apply).
+    invariant_ekf : the right-invariant EKF (``FeatureEKF``, Barrau and Bonnabel 2015; default):
+        corrections applied on the group SE_{1+n}(2) and the covariance re-expressed at the
+        corrected estimate, Jacobians at the latest estimates (``first_estimate_jacobians`` then
+        does not apply). No linearisation point makes a rotation of the whole map look observable,
+        and updates after long blind stretches stay consistent where FEJ's do not: with the wall
+        pusher at ``fov_deg=68`` and 120 deg/s of encoder noise, 6 of 60 episodes miss issue 12's
+        consistency target against 15 with FEJ (``benchmarks/wall_pusher_consistency.py``).
 
     ``FeatureSLAMConfig.from_dict`` builds one from nested dicts, rejecting unknown keys.
 
@@ -551,7 +556,7 @@ class FeatureSLAMConfig:
     initial_pose_std: tuple = (0.0, 0.0, 0.0)
     first_estimate_jacobians: bool = True
     joseph: bool = False
-    invariant_ekf: bool = False
+    invariant_ekf: bool = True
 
     def __post_init__(self) -> None:
         choice("association", self.association, ASSOCIATIONS)

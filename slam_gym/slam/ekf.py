@@ -7,7 +7,8 @@ Cost per call, with N = 3 + 2n the state size and k the number of observations i
 - ``predict``: O(n). Odometry only moves the pose, so only the 3 pose rows/columns change.
 - ``update``: O(N k^2) to form P H^T (H has non-zeros only in the pose and the k observed features,
   so P H^T is a product with the 3 + 2k affected columns, never a dense N x N by N x 2k one), plus the
-  unavoidable O(N^2 k) rank-2k covariance correction.
+  unavoidable O(N^2 k) rank-2k covariance correction; with ``invariant`` an O(N^2) rank-2
+  re-expression of the covariance at the corrected estimate.
 - ``add_features``: O(N^2) copy into the grown matrix (cross-covariances are exact, not zeroed).
 - ``remove_features``: marginalisation of a Gaussian = deleting the rows/columns.
 """
@@ -315,8 +316,10 @@ class FeatureEKF:
         turned = np.column_stack([-shift[:, 1], shift[:, 0]])
         u[:2] = turned[0]
         u[3:] = turned[1:].ravel()
-        heading = self.P[2].copy()
-        self.P += np.outer(u, heading) + np.outer(heading, u) + heading[2] * np.outer(u, u)
+        # M P M^T = P + u v^T + v u^T with v = P e_theta + (P_theta_theta / 2) u: one outer product.
+        v = self.P[2] + 0.5 * self.P[2, 2] * u
+        uv = np.outer(u, v)
+        self.P += uv + uv.T
 
     def prepare_update(self, idx, z, R, predicted=None) -> "PreparedUpdate | None":
         """Everything ``update`` needs short of changing the state: the innovation covariance
