@@ -6,7 +6,7 @@ Each episode: ``agents.policies.WallPusher`` for ``--steps`` steps in ``ScoutSLA
 ``--noise``. An episode meets the target when its median pose NEES lies inside the 3-dof 95% band
 [0.22, 9.35], at most 10% of its steps are above 9.35 and its pose error stays under 0.5 m. Per
 layout it prints how many episodes miss and why, the mean NEES over the episodes at a few steps
-(the 95% band of a mean over N episodes is chi-square(3 N) / N, printed beside it), and the median
+(the 95% band of a mean over N episodes is chi-square(3 N) / N, printed below), and the median
 final map error. ``--slam-config`` lays ``FeatureSLAMConfig`` settings over the defaults, e.g.
 ``--slam-config '{"invariant_ekf": false}'``, to compare a variant on the same episodes.
 
@@ -77,8 +77,9 @@ def main(argv=None) -> None:
     print(f"wall_pusher_consistency: fov {args.fov:g}, noise {args.noise:g} deg/s, slam_config {json.dumps(slam_config)}, "
           f"{len(jobs)} episodes of {args.steps} steps, {time.perf_counter() - start:.0f} s")
     print()
+    checkpoints = [t for t in CHECKPOINTS if t <= args.steps]
     print("| layout | episodes | miss the target | median NEES out of band | >10% of steps above 9.35 "
-          "| pose error >= 0.5 m | median map error (m) | mean NEES at steps " + ", ".join(map(str, CHECKPOINTS)) + " |")
+          "| pose error >= 0.5 m | median map error (m) | mean NEES at steps " + ", ".join(map(str, checkpoints)) + " |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for layout in args.layouts.split(","):
         rows = [r for r in results if r["layout"] == layout]
@@ -87,7 +88,8 @@ def main(argv=None) -> None:
         worst = np.array([r["worst"] for r in rows])
         out_band = (medians < BAND[0]) | (medians > BAND[1])
         miss = out_band | (above > 0.10) | (worst >= 0.5)
-        means = [np.mean([r["nees"][t - 1] for r in rows if len(r["nees"]) >= t]) for t in CHECKPOINTS if t <= args.steps]
+        # An episode that ended early (it cannot, short of --steps) counts only where it ran.
+        means = [np.mean([r["nees"][t - 1] for r in rows if len(r["nees"]) >= t] or [np.nan]) for t in checkpoints]
         missed = ", ".join(str(r["seed"]) for r, m in zip(rows, miss) if m) or "none"
         print(f"| {layout} | {len(rows)} | {int(miss.sum())} (seeds {missed}) | {int(out_band.sum())} | {int((above > 0.10).sum())} "
               f"| {int((worst >= 0.5).sum())} | {np.median([r['map_error'] for r in rows]):.3f} | "

@@ -19,7 +19,7 @@ arrays, read with ``allow_pickle=False``: loading runs no code from the file) wi
 | array | shape | meaning |
 | --- | --- | --- |
 | ``format`` | () str | ``"slam_gym.slam_trace/1"`` |
-| ``meta`` | () str | JSON: ``start_pose`` [x, y, theta], ``R`` 2x2, ``config`` (the ``FeatureSLAMConfig`` as nested dicts, or null), ``seed`` (the SLAM's random seed, or null), free-form ``source`` |
+| ``meta`` | () str | JSON: ``start_pose`` [x, y, theta], ``R`` 2x2, ``config`` (the ``FeatureSLAMConfig`` as nested dicts, or null; one without ``invariant_ekf`` is read with it False, the filter it ran), ``seed`` (the SLAM's random seed, or null), free-form ``source`` |
 | ``u`` | (T, 3) | odometry increments, row 0 zeros (the reset) |
 | ``Q`` | (T, 3, 3) | their covariances |
 | ``bumped`` | (T,) bool | the bumper was pressed during the step |
@@ -165,6 +165,10 @@ class SLAMTrace:
             raise ValueError("meta is not a JSON object")
         if meta.get("config") is not None and not isinstance(meta["config"], dict):
             raise ValueError("meta config must be a JSON object of FeatureSLAMConfig fields or null")
+        if meta.get("config") is not None:
+            # A configuration recorded before FeatureSLAMConfig had invariant_ekf ran the
+            # first-estimate EKF, which the field's default no longer gives.
+            meta["config"].setdefault("invariant_ekf", False)
         u, Q, bumped = np.asarray(a["u"], float), np.asarray(a["Q"], float), np.asarray(a["bumped"])
         if bumped.dtype != bool:
             raise ValueError(f"bumped must be booleans, got {bumped.dtype}")

@@ -97,12 +97,20 @@ def test_a_body_wedged_between_walls_whose_directions_do_not_turn_has_not_turned
     faces = np.array([[1.0, 0.0], [-1.0, 0.0]])
     assert not turn_blocked(faces, faces, 0.34)
     assert not turn_blocked(wedged, wedged, 0.05)
+    # Wedged at the start, but only a face's direction is left at the end: that face turns with the
+    # body, so nothing shows the turn was held. Two directions 3 degrees apart are one wall.
+    tilted_and_face = np.array([[np.cos(0.5), np.sin(0.5)], [-1.0, 0.0]])
+    assert not turn_blocked(tilted_and_face, tilted_and_face[1:], 0.34)
+    assert turn_blocked(tilted_and_face, tilted_and_face[:1], 0.34)
+    near = np.array([[np.cos(0.5), np.sin(0.5)], [np.cos(0.55), np.sin(0.55)]])
+    assert not turn_blocked(near, near, 0.34)
 
 
 def test_the_blocked_turn_rule_agrees_with_the_simulator():
     """The simulated Scout wedged between walls drops its turn (``robot._slide``) while its
     encoders count it: over a wall pusher's episode every step the rule calls blocked turned less
-    than a third of its odometric turn, and the rule finds those steps."""
+    than a third of its odometric turn, within 3 SD of the heading ``contact_increment`` then
+    predicts, and the rule finds those steps."""
     from agents.policies import WallPusher
 
     env = gym.make("ScoutSLAM-v0", fov_deg=68, encoder_noise_deg_s=120, observation_keys=("pose_estimate",),
@@ -111,18 +119,20 @@ def test_the_blocked_turn_rule_agrees_with_the_simulator():
     obs, info = env.reset(seed=23)
     base = env.unwrapped
     before, previous = base.slam_input.true_pose.copy(), np.zeros((0, 2))
-    called, stuck = [], []
+    called, stuck, covered = [], [], []
     for _ in range(1500):
         obs, _, _, _, info = env.step(policy.act(obs, info))
         step = base.slam_input
         true_turn = float(np.angle(np.exp(1j * (step.true_pose[2] - before[2]))))
         if turn_blocked(previous, step.contacts, float(step.u[2])):
             called.append(abs(true_turn) / abs(step.u[2]))
+            u, Qc = contact_increment(step.u, step.Q, previous, step.contacts, 1.0, 0.06, 0.1)
+            covered.append(abs(true_turn - u[2]) <= 3.0 * np.sqrt(Qc[2, 2]))
         if len(previous) >= 2 and abs(step.u[2]) > 0.2 and abs(true_turn) < 0.02:
             stuck.append(turn_blocked(previous, step.contacts, float(step.u[2])))
         before, previous = step.true_pose.copy(), step.contacts
     env.close()
-    assert len(called) >= 3 and max(called) < 1 / 3
+    assert len(called) >= 3 and max(called) < 1 / 3 and all(covered)
     assert len(stuck) >= 3 and np.mean(stuck) >= 0.8
 
 

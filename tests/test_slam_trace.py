@@ -289,3 +289,18 @@ def test_a_saved_trace_is_an_ordinary_readable_file(tmp_path):
     os.umask(mask)
     mode = os.stat(os.path.join(str(tmp_path), "episode-0000.npz")).st_mode & 0o777
     assert mode == 0o666 & ~mask
+
+
+def test_a_trace_recorded_before_the_invariant_ekf_replays_with_the_filter_it_ran(tmp_path):
+    """A stored configuration without ``invariant_ekf`` is read with it False (the first-estimate
+    EKF those runs used), not with the field's default."""
+    trace, _, _ = _record(tmp_path)
+    assert trace.config["invariant_ekf"] is True
+    del trace.config["invariant_ekf"]
+    path = str(tmp_path / "old.npz")
+    trace.save(path)
+    old = SLAMTrace.load(path)
+    assert old.config["invariant_ekf"] is False
+    fej = replay(old)
+    np.testing.assert_array_equal(fej.poses, replay(old, {**old.config, "invariant_ekf": False}).poses)
+    assert not np.array_equal(fej.poses, replay(old, {**old.config, "invariant_ekf": True}).poses)

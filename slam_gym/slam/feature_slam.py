@@ -48,7 +48,8 @@ Choices the papers leave open, written down here:
   remembered one.
 - Wall contact and wheel slip: neither paper models them, and the simulated Scout slides along
   walls. With the bumper's contact directions (``step(contacts=...)``) a step in contact loses the
-  travel into the walls from its mean and gets the noise of the rest of the contact
+  travel into the walls from its mean and gets the noise of the rest of the contact, and a
+  turn the walls held (the body wedged, its contact directions unrotated) is taken as none
   (``slip.contact_increment``); with only a bumped flag (``step(bumped=True)``) its travel gets the
   noise of a travel that may not have happened (``slip.bumped_covariance``). Beyond that, the
   motion noise grows with the share of the encoders' travel the scans say did not happen

@@ -36,7 +36,9 @@ its bumper is pressed: ``bumped_covariance`` then treats the step's travel as la
 a wall takes the component into it and slides the body along it. The heading has its own share
 (``SlipConfig.bump_turn_share``): a robot that turns flush with walls, or stops its turn in a
 corner, loses much of a turn in contact; the simulated Scout keeps it (its solver backs the body
-off instead), and a heading noise wider than the real one widens every gate for nothing.
+off instead), and a heading noise wider than the real one widens every gate for nothing, except
+when the body is wedged between walls and the solver drops the turn: the bumper shows that
+(``turn_blocked``), and the prediction then takes the turn as zero.
 """
 
 from __future__ import annotations
@@ -88,17 +90,24 @@ _ON_A_FACE = 0.05  # rad: a contact direction this near a face normal may be the
 
 
 def turn_blocked(start_normals, end_normals, turn: float) -> bool:
-    """Whether the walls held a step's ``turn`` (rad): the body starts wedged (two or more contact
-    directions), every direction at the step's end is one of the start's unrotated, where the turn
-    would have rotated a wall's normal by -turn in the robot frame, and at least one of them is a
-    wall's own normal, not along a face of the box body (a wall's corner pressing a face gives
-    the face's normal, which turns with the body whatever the body does)."""
-    if len(start_normals) < 2 or len(end_normals) == 0 or math.cos(turn) > _SAME_DIRECTION:
+    """Whether the walls held a step's ``turn`` (rad): the body starts wedged (two or more distinct
+    contact directions), every direction at the step's end is one of the start's unrotated, where
+    the turn would have rotated a wall's normal by -turn in the robot frame, and at least one of
+    those end directions is a wall's own normal, not along a face of the box body (a wall's corner
+    pressing a face gives the face's normal, which turns with the body whatever the body does)."""
+    if len(end_normals) == 0 or math.cos(turn) > _SAME_DIRECTION:
         return False
-    start = np.asarray(start_normals, dtype=float)
-    if np.any((np.asarray(end_normals, dtype=float) @ start.T).max(axis=1) < _SAME_DIRECTION):
+    start = np.asarray(start_normals, dtype=float).reshape(-1, 2)
+    distinct = [start[0]] if len(start) else []
+    for n in start[1:]:
+        if all(float(n @ m) <= _SAME_DIRECTION for m in distinct):
+            distinct.append(n)
+    if len(distinct) < 2:
         return False
-    return _misalignment(start) > _ON_A_FACE
+    end = np.asarray(end_normals, dtype=float).reshape(-1, 2)
+    if np.any((end @ start.T).max(axis=1) <= _SAME_DIRECTION):
+        return False
+    return _misalignment(end) > _ON_A_FACE
 
 
 def contact_increment(u, Q, start_normals, end_normals, share: float, lever: float,
