@@ -525,7 +525,9 @@ class FeatureSLAMConfig:
         does not apply). No linearisation point makes a rotation of the whole map look observable,
         and updates after long blind stretches stay consistent where FEJ's do not: with the wall
         pusher at ``fov_deg=68`` and 120 deg/s of encoder noise, 6 of 60 episodes miss issue 12's
-        consistency target against 15 with FEJ (``benchmarks/wall_pusher_consistency.py``).
+        consistency target against 14 with FEJ, and the office's mean NEES over 30 episodes stays
+        in its 95% band to step 2000, where FEJ's reaches 17 (``docs/results.md``, the
+        ``wall_pusher_consistency`` section).
 
     ``FeatureSLAMConfig.from_dict`` builds one from nested dicts, rejecting unknown keys.
 
