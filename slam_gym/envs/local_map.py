@@ -96,6 +96,8 @@ class LocalMap:
         self._left = np.tile(centres, self.size)
         # The crop and the rays reach this far from the pose (m): the memory always holds it.
         self._reach = max((self.size / 2 + 1) * np.sqrt(2.0) * self.resolution, self.sensor_range + self.resolution)
+        # A scan changes cells within sensor_range of the pose; their 8 neighbours' frontier bits too.
+        self._frontier_reach = int(np.ceil(self.sensor_range / self.resolution)) + 2
         self._corners = np.array([0, self.size - 1, self.size * (self.size - 1), self.size * self.size - 1])
         self.memory = None
         self.coarse: list[np.ndarray] = []
@@ -140,8 +142,7 @@ class LocalMap:
         """Recompute the frontier bit of every cell a scan from cell (``row``, ``col``) can have
         changed (its cells, and one ring beyond, whose neighbours they are), and the coarse cells
         holding them."""
-        n = self.memory.shape[0]
-        reach = int(np.ceil(self.sensor_range / self.resolution)) + 2
+        n, reach = self.memory.shape[0], self._frontier_reach
         r0, r1 = max(row - reach, 0), min(row + reach + 1, n)
         c0, c1 = max(col - reach, 0), min(col + reach + 1, n)
         if r0 >= r1 or c0 >= c1:  # the pose is beyond a full memory: nothing was drawn
