@@ -158,7 +158,8 @@ def train(args: argparse.Namespace) -> int:
                            keys=keys, config=config, max_episode_steps=args.max_steps, eval_every=args.eval_every,
                            checkpoint_every=args.checkpoint_every, resume=args.resume, actions=args.actions,
                            minutes=args.minutes, rollout_steps=args.rollout_steps,
-                           goal=None if args.goal_target is None else {"target": args.goal_target})
+                           goal={k: v for k, v in (("target", args.goal_target), ("candidates", args.goal_candidates))
+                                 if v is not None} or None)
     except ValueError as exc:
         raise SystemExit(f"slam-gym train: {exc}") from None
     print(f"trained PPO for {summary['env_steps']} environment steps ({summary['steps_per_second']:.0f} steps/s this run); "
@@ -375,6 +376,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal-target", choices=["point", "frontier"], default=None,
                    help="with goal actions, drive to the reached cell (point) or frontier cell (frontier) nearest "
                         "the goal (the recipe's unless given)")
+    p.add_argument("--goal-candidates", type=_non_negative_int, default=None,
+                   help="with goal actions, K > 0: choose one of the K nearest frontier clusters instead of a point "
+                        "(a Discrete(K) action; observation key frontier_candidates); 0: point goals (the recipe's "
+                        "unless given)")
     p.add_argument("--out", default="out/train")
     p.set_defaults(func=train)
     p = sub.add_parser("relocation", help="relocation error after kidnapping, normal vs distinct features (Table 1)")

@@ -14,6 +14,13 @@ of a wheel command every step, and walls and doorways are the planner's job.
   beyond the window gets the nearest cell inside it), and steers along it for at most
   ``decision_steps`` steps. It backs off after a bump and plans
   again; where no step leads nearer the goal, it turns on the spot for one step.
+- Frontier choices (``candidates=K``): the action is instead an index into the ``K`` nearest
+  frontier clusters (connected frontier cells, seen floor next to unseen), ranked by the length of
+  the shortest path over seen floor to their nearest cell, the choice a learnt frontier selector
+  makes (Niroui et al., RA-L 2019). The follower drives that path; its observation
+  ``frontier_candidates`` (``CANDIDATE_FEATURES`` per slot) describes each cluster to the policy.
+  Always choosing 0 is the nearest-frontier explorer (Yamauchi 1997); an index past the clusters
+  found takes the nearest, and with none found the goal is ``reach`` straight ahead.
 - ``GoalActions``: a Gymnasium wrapper whose action is the goal. One wrapper step runs the
   follower until the decision ends (its steps are used up, the path is done, or the episode
   ends); the reward is the sum of the steps' rewards, ``info`` is the last step's, with
@@ -27,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
+from agents.evidence_grid import FREE, EvidenceGrid, breadth_first, path_to
 from agents.policies import steer
 from slam_gym import validation as check
 
@@ -38,6 +45,12 @@ FOLLOWER_KEYS = ("pose_estimate", "ranges")
 # 2019); "frontier" falls back to "point" when no frontier lies in the window.
 TARGETS = ("point", "frontier")
 MIN_FRONTIER_DISTANCE = 0.6  # metres: a frontier under the robot is seen by looking round, not by driving
+# Per frontier-cluster slot of ``frontier_candidates``: 1 for a cluster (0: an empty slot, all
+# zeros); the path length to it; its nearest cell ahead of and to the left of the estimated pose;
+# the cluster's length (cells), log-scaled. Distances are in units of CANDIDATE_SCALE metres so
+# that the features are of order one.
+CANDIDATE_FEATURES = ("present", "path_length", "ahead", "left", "log_cells")
+CANDIDATE_SCALE = 10.0
 
 
 class GoalFollower:
@@ -50,13 +63,16 @@ class GoalFollower:
     target : ``TARGETS``: drive to the reached cell ("point") or frontier cell ("frontier")
         nearest the goal point.
     resolution, clearance : the occupancy grid's cell size and the distance kept from obstacles.
+    candidates : 0 for point goals; ``K`` > 0 for frontier choices among the ``K`` nearest
+        frontier clusters (the module docstring; ``frontier_candidates``, ``set_goal``).
     """
 
     def __init__(self, reach: float = 8.0, decision_steps: int = 25, resolution: float = 0.2,
-                 clearance: float = 0.25, target: str = "point"):
+                 clearance: float = 0.25, target: str = "point", candidates: int = 0):
         self.reach = check.number("reach", reach, 0.0, low_open=True)
         self.decision_steps = check.integer("decision_steps", decision_steps, 1)
         self.target = check.choice("target", target, TARGETS)
+        self.candidates = check.integer("candidates", candidates, 0)
         self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
         self.reset()
 
@@ -67,6 +83,7 @@ class GoalFollower:
         self.steps_left = 0
         self.backing = 0
         self._pose = None
+        self._options = None
 
     @property
     def needs_goal(self) -> bool:
@@ -77,6 +94,47 @@ class GoalFollower:
         """Lay one observation's ``ranges`` into the grid from its ``pose_estimate`` (once per step)."""
         self._pose = np.asarray(observation["pose_estimate"], dtype=float)
         self.map.integrate(self._pose, np.asarray(observation["ranges"], dtype=float))
+        self._options = None  # frontier clusters of the last map, found when asked for
+
+    def frontier_options(self) -> list[tuple[tuple[int, int], list, int]]:
+        """The ``candidates`` nearest frontier clusters of the grid from the last observed pose:
+        (its nearest cell, the path of cells to it, the cluster's cells) each, nearest first.
+
+        A breadth-first search over seen floor kept clear of obstacles, as the frontier explorer
+        plans, reaches every cluster's nearest cell first; clusters are 8-connected frontier cells
+        (Yamauchi 1997), and a cell within ``MIN_FRONTIER_DISTANCE`` of the robot does not count."""
+        if self._options is not None:
+            return self._options
+        from scipy import ndimage
+
+        blocked = self.map.blocked()
+        frontier = self.map.frontier(blocked)
+        labels, _ = ndimage.label(frontier, structure=np.ones((3, 3), bool))
+        start = self.map.cell(self._pose)
+        parent, _ = breadth_first(start, (self.map.grid == FREE) & ~blocked)
+        cells = np.array(list(parent))  # in breadth-first order: nearest first
+        label = labels[cells[:, 0], cells[:, 1]]
+        far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
+        found, first = np.unique(label[far & (label > 0)], return_index=True)
+        order = np.flatnonzero(far & (label > 0))[first]
+        sizes = np.bincount(labels.ravel())
+        self._options = []
+        for index in np.sort(order)[: self.candidates]:
+            cell = tuple(int(v) for v in cells[index])
+            self._options.append((cell, path_to(parent, cell), int(sizes[labels[cell]])))
+        return self._options
+
+    def frontier_candidates(self) -> np.ndarray:
+        """``frontier_candidates``: a (``candidates``, ``len(CANDIDATE_FEATURES)``) float32 array,
+        one row per slot of ``frontier_options`` (the module constants say what each column holds)."""
+        rows = np.zeros((self.candidates, len(CANDIDATE_FEATURES)), np.float32)
+        x, y, theta = self._pose
+        c, s = np.cos(theta), np.sin(theta)
+        for k, (cell, path, size) in enumerate(self.frontier_options()):
+            dx, dy = self.map.centres([cell])[0] - (x, y)
+            rows[k] = (1.0, (len(path) - 1) * self.map.resolution / CANDIDATE_SCALE,
+                       (c * dx + s * dy) / CANDIDATE_SCALE, (c * dy - s * dx) / CANDIDATE_SCALE, np.log1p(size) / 4.0)
+        return rows
 
     def goal_point(self, action) -> np.ndarray:
         """The map-frame point of goal ``action`` (clipped to [-1, 1]^2) from the observed pose."""
@@ -92,12 +150,22 @@ class GoalFollower:
         return np.array([x + c * ahead - s * left, y + s * ahead + c * left])
 
     def set_goal(self, action) -> None:
-        """Start a decision: plan to goal ``action`` from the last observed pose."""
+        """Start a decision: plan to goal ``action`` from the last observed pose (with frontier
+        choices, ``action`` is the index of one of ``frontier_options``)."""
         if self._pose is None:
             raise ValueError("observe() an observation before setting a goal")
-        self.goal = self.goal_point(action)
         self.steps_left = self.decision_steps
         self.backing = 0
+        if self.candidates:
+            index = _choice(action, self.candidates)
+            options = self.frontier_options()
+            if options:
+                cell, path, _ = options[index if index < len(options) else 0]
+                self.goal = self.map.centres([cell])[0]
+                self.path = self.map.centres(path[2::3] + [cell] if len(path) > 1 else [])
+                return
+            action = (1.0, 0.0)  # no frontier in sight: straight ahead
+        self.goal = self.goal_point(action)
         self.path = self._plan()
 
     def _plan(self) -> list[np.ndarray]:
@@ -141,12 +209,26 @@ class GoalFollower:
         return steer(pose[0], pose[1], pose[2], self.path[0])
 
 
+def _choice(action, n: int) -> int:
+    """The integer index in [0, n) that ``action`` (a number or a one-element array) holds."""
+    try:
+        a = np.asarray(action).reshape(-1)
+        ok = a.shape == (1,) and np.isfinite(a[0]) and float(a[0]) == int(a[0]) and 0 <= int(a[0]) < n
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"a frontier choice is an integer in [0, {n}), got {action!r}")
+    return int(a[0])
+
+
 class GoalActions(gym.Wrapper):
     """``ScoutSLAM-v0`` with goal actions (the module docstring).
 
     - Action: ``Box(-1, 1, (2,), float32)``, the goal ``reach * a`` metres ahead and to the left of
-      the estimated pose; non-finite or wrongly shaped actions raise ``ValueError``.
-    - Observation: the inner ``Dict`` restricted to ``policy_keys``.
+      the estimated pose; non-finite or wrongly shaped actions raise ``ValueError``. With
+      ``candidates=K``: ``Discrete(K)``, the frontier cluster to drive to (``GoalFollower``).
+    - Observation: the inner ``Dict`` restricted to ``policy_keys``; with ``candidates=K``, also
+      ``frontier_candidates``, ``Box(-inf, inf, (K, len(CANDIDATE_FEATURES)), float32)``.
     - Reward: the sum of the inner rewards over the decision's steps; ``terminated`` and
       ``truncated`` are the last step's, and ``info`` is its info with ``decision_steps``.
     - Reset: the inner reset, and an empty occupancy grid.
@@ -155,10 +237,11 @@ class GoalActions(gym.Wrapper):
     ----------
     env : a ScoutSLAM-v0 environment (unflattened) whose observation holds ``FOLLOWER_KEYS``.
     policy_keys : the observation keys the policy sees (default: all but ``FOLLOWER_KEYS``).
-    reach, decision_steps, target : ``GoalFollower``'s.
+    reach, decision_steps, target, candidates : ``GoalFollower``'s.
     """
 
-    def __init__(self, env, policy_keys=None, reach: float = 8.0, decision_steps: int = 25, target: str = "point"):
+    def __init__(self, env, policy_keys=None, reach: float = 8.0, decision_steps: int = 25, target: str = "point",
+                 candidates: int = 0):
         super().__init__(env)
         inner = env.observation_space
         if not isinstance(inner, spaces.Dict) or any(k not in inner.spaces for k in FOLLOWER_KEYS):
@@ -168,13 +251,18 @@ class GoalActions(gym.Wrapper):
         if unknown or not keys:
             raise ValueError(f"policy_keys={keys!r}: choose from the environment's keys {tuple(inner.spaces)}")
         self.policy_keys = keys
-        self.follower = GoalFollower(reach=reach, decision_steps=decision_steps, target=target)
+        self.follower = GoalFollower(reach=reach, decision_steps=decision_steps, target=target, candidates=candidates)
         self.observation_space = spaces.Dict({k: inner.spaces[k] for k in keys})
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        if self.follower.candidates:
+            self.observation_space = spaces.Dict({**self.observation_space.spaces, "frontier_candidates": spaces.Box(
+                -np.inf, np.inf, (self.follower.candidates, len(CANDIDATE_FEATURES)), np.float32)})
+            self.action_space = spaces.Discrete(self.follower.candidates)
+        else:
+            self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._info: dict = {}
 
     def _policy_observation(self, observation) -> dict:
-        return {k: observation[k] for k in self.policy_keys}
+        return policy_observation(observation, self.policy_keys, self.follower)
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -195,3 +283,12 @@ class GoalActions(gym.Wrapper):
             if terminated or truncated or self.follower.needs_goal:
                 break
         return self._policy_observation(observation), total, terminated, truncated, {**info, "decision_steps": steps}
+
+
+def policy_observation(observation, policy_keys, follower: GoalFollower) -> dict:
+    """What a goal policy sees of ``observation`` (once ``follower`` has observed it): its
+    ``policy_keys``, and with frontier choices the follower's ``frontier_candidates``."""
+    seen = {k: observation[k] for k in policy_keys}
+    if follower.candidates:
+        seen["frontier_candidates"] = follower.frontier_candidates()
+    return seen

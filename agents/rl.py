@@ -57,7 +57,9 @@ POLICY_TYPES = ("multi", "mlp")
 # ["decision_steps"] steps it picks a point on its map and a planner drives there
 # (``agents.goal_actions``, as in Active Neural SLAM).
 ACTION_MODES = ("goal", "wheels")
-GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point"}
+# "candidates": 0 for point goals; K > 0 for a choice among the K nearest frontier clusters
+# (``agents.goal_actions``).
+GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point", "candidates": 0}
 # Held out (training seeds its environments with seed .. seed + n_envs - 1). Coverage on random
 # buildings varies from seed to seed by about 0.15 and in the office by about 0.02, so twelve
 # random buildings (a standard error near 0.04) and three office starts; the selection score is
@@ -530,7 +532,8 @@ class PPOPolicy:
             settings = meta.get("goal", GOAL_SETTINGS)
             try:
                 self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"],
-                                             target=settings.get("target", "point"))
+                                             target=settings.get("target", "point"),
+                                             candidates=settings.get("candidates", 0))
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"ppo:{path}: {meta_path} has no valid goal settings ({exc!r})") from None
         keys = list(kwargs["observation_keys"])
@@ -540,7 +543,7 @@ class PPOPolicy:
             raise ValueError(f"ppo:{path}: this flat model was trained on the keys in the order {keys}, the "
                              f"environment flattens them as {sorted(keys)}; retrain it")
         if os.path.isfile(stem + ".pt") and not path.endswith(".zip"):
-            env = make_env(kwargs, self.actions, self.policy_keys)
+            env = make_env(kwargs, self.actions, self.policy_keys, meta.get("goal") if self.actions == "goal" else None)
             space, action_space = env.observation_space, env.action_space
             env.close()
             self.policy = _policy_class(policy_type if policy_type in POLICY_TYPES else "mlp")(
@@ -567,6 +570,11 @@ class PPOPolicy:
             if not isinstance(space, spaces.Dict) or any(k not in space.spaces for k in self.env_kwargs["observation_keys"]):
                 raise ValueError(f"the environment's observation space {space} lacks keys of {self.env_kwargs['observation_keys']}")
             space = spaces.Dict({k: space.spaces[k] for k in self.policy_keys})
+            if self.follower is not None and self.follower.candidates:
+                from agents.goal_actions import CANDIDATE_FEATURES
+
+                space = spaces.Dict({**space.spaces, "frontier_candidates": spaces.Box(
+                    -np.inf, np.inf, (self.follower.candidates, len(CANDIDATE_FEATURES)), np.float32)})
         if _policy_space(space) != self.policy.observation_space:
             raise ValueError(f"the environment's observation space {space} is not the model's "
                              f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales, "
@@ -582,8 +590,11 @@ class PPOPolicy:
         if self.follower is None:
             action, _ = self.policy.predict(observation, deterministic=True)
             return np.asarray(action, dtype=np.float32)
+        from agents.goal_actions import policy_observation
+
         self.follower.observe(observation)
         if self.follower.needs_goal:
-            goal, _ = self.policy.predict({k: observation[k] for k in self.policy_keys}, deterministic=True)
+            goal, _ = self.policy.predict(policy_observation(observation, self.policy_keys, self.follower),
+                                          deterministic=True)
             self.follower.set_goal(goal)
         return self.follower.act(info)
