@@ -88,6 +88,21 @@ class EvidenceGrid:
         inflate = max(1, int(round(self.clearance / self.resolution)))
         return ndimage.binary_dilation(self.grid == OCCUPIED, iterations=inflate)
 
+    def passable_from(self, start: tuple[int, int], blocked: np.ndarray | None = None) -> np.ndarray:
+        """Cells a path from ``start`` may cross: seen floor (free) not ``blocked`` (default
+        ``self.blocked()``), and any cell not occupied within the clearance margin plus one cell of
+        ``start``, so that a robot inside the margin (a bump or a turn brings it there, a plan
+        never does) has a way out onto clear floor."""
+        blocked = self.blocked() if blocked is None else blocked
+        passable = (self.grid == FREE) & ~blocked
+        reach = max(1, int(round(self.clearance / self.resolution))) + 1
+        r0, c0 = max(start[0] - reach, 0), max(start[1] - reach, 0)
+        rows, cols = np.ogrid[r0:start[0] + reach + 1, c0:start[1] + reach + 1]
+        window = passable[r0:start[0] + reach + 1, c0:start[1] + reach + 1]
+        near = np.abs(rows - start[0]) + np.abs(cols - start[1]) <= reach
+        window |= near & (self.grid[r0:start[0] + reach + 1, c0:start[1] + reach + 1] != OCCUPIED)
+        return passable
+
     def frontier(self, blocked: np.ndarray | None = None) -> np.ndarray:
         """Frontier cells: free, not ``blocked`` (default ``self.blocked()``), and 4-adjacent to an
         unknown cell (Yamauchi 1997)."""

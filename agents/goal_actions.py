@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.evidence_grid import FREE, EvidenceGrid, breadth_first, path_to
+from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
 from agents.policies import steer
 from slam_gym import validation as check
 
@@ -100,8 +100,8 @@ class GoalFollower:
         """The ``candidates`` nearest frontier clusters of the grid from the last observed pose:
         (its nearest cell, the path of cells to it, the cluster's cells) each, nearest first.
 
-        A breadth-first search over seen floor kept clear of obstacles, as the frontier explorer
-        plans, reaches every cluster's nearest cell first; clusters are 8-connected frontier cells
+        A breadth-first search over seen floor kept clear of obstacles (``EvidenceGrid.passable_from``:
+        as the frontier explorer plans, with a way out of the margin), reaches every cluster's nearest cell first; clusters are 8-connected frontier cells
         (Yamauchi 1997), and a cell within ``MIN_FRONTIER_DISTANCE`` of the robot does not count."""
         if self._options is not None:
             return self._options
@@ -111,7 +111,7 @@ class GoalFollower:
         frontier = self.map.frontier(blocked)
         labels, _ = ndimage.label(frontier, structure=np.ones((3, 3), bool))
         start = self.map.cell(self._pose)
-        parent, _ = breadth_first(start, (self.map.grid == FREE) & ~blocked)
+        parent, _ = breadth_first(start, self.map.passable_from(start, blocked))
         cells = np.array(list(parent))  # in breadth-first order: nearest first
         label = labels[cells[:, 0], cells[:, 1]]
         far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE

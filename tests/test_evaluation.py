@@ -91,25 +91,39 @@ def test_seed_ranges():
     assert parse_seeds("0-3") == [0, 1, 2, 3] and parse_seeds("2,5") == [2, 5] and parse_seeds("7") == [7]
 
 
-@pytest.mark.parametrize("actions", ["goal", "wheels"])
-def test_training_on_spawned_environments_from_the_command_line(tmp_path, actions):
+@pytest.mark.parametrize("actions,goal", [("goal", {"target": "frontier"}), ("goal", {"candidates": 4}),
+                                          ("wheels", {})])
+def test_training_on_spawned_environments_from_the_command_line(tmp_path, actions, goal):
     """``slam-gym train --envs 2``: the workers are spawned processes that import nothing of the
-    parent's, so the environment id (and the goal-actions wrapper) must load there."""
+    parent's, so the environment id (and the goal-actions wrapper) must load there. With frontier
+    choices, the saved model acts the same episode step by step (``slam-gym eval``) as decision by
+    decision (the training wrapper, validation)."""
     pytest.importorskip("stable_baselines3")
     import subprocess
     import sys
 
+    flags = {"target": "--goal-target", "candidates": "--goal-candidates"}
     done = subprocess.run([sys.executable, "-m", "agents", "train", "--timesteps", "256", "--envs", "2",
                            "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64]",
                            "--actions", actions, "--rollout-steps", "8", "--out", str(tmp_path)]
-                          + (["--goal-target", "frontier"] if actions == "goal" else []),
+                          + [arg for key, value in goal.items() for arg in (flags[key], str(value))],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "ppo_model.pt").is_file() and (tmp_path / "ppo_model.json").is_file()
     settings = json.loads((tmp_path / "ppo_model.json").read_text())
     assert settings["actions"] == actions and settings["env_steps"] >= 256
-    if actions == "goal":
-        assert settings["goal"]["target"] == "frontier"
+    for key, value in goal.items():
+        assert settings["goal"][key] == value
+    if goal.get("candidates"):
+        from agents.evaluation import run_episode
+        from agents.rl import PPOPolicy, rollout_coverage
+
+        policy = PPOPolicy(str(tmp_path / "ppo_model.pt"))
+        assert policy.follower.candidates == 4 and policy.policy.action_space.n == 4
+        stepwise = run_episode(f"ppo:{tmp_path / 'ppo_model.pt'}", "random", 7, {}, max_steps=200)[0]["coverage"]
+        assert stepwise > 0.02
+        assert stepwise == rollout_coverage(policy.policy, policy.env_kwargs, "random", 7, 200, "goal",
+                                            policy.policy_keys, policy.meta["goal"])
 
 
 def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):

@@ -143,3 +143,125 @@ def test_a_frontier_target_with_no_frontier_in_reach_drives_to_the_point():
     follower.set_goal([1.5 / 8.0, 0.0])
     assert not follower.map.frontier().any()
     assert np.hypot(*(follower.path[-1] - [1.5, 0.0])) < 0.2
+
+
+def _path_lengths(passable, start):
+    """4-connected path lengths (cells) from ``start`` over ``passable`` by a numpy wavefront, an
+    implementation independent of the follower's breadth-first search (-1: not reached)."""
+    dist = np.full(passable.shape, -1)
+    dist[start] = 0
+    front = np.zeros(passable.shape, bool)
+    front[start] = True
+    d = 0
+    while front.any():
+        d += 1
+        grown = np.zeros_like(front)
+        grown[1:] |= front[:-1]
+        grown[:-1] |= front[1:]
+        grown[:, 1:] |= front[:, :-1]
+        grown[:, :-1] |= front[:, 1:]
+        front = grown & passable & (dist < 0)
+        dist[front] = d
+    return dist
+
+
+@pytest.mark.parametrize("layout,seed", [("office", 0), ("random", 2)])
+def test_frontier_choices_are_the_nearest_cell_of_each_nearest_cluster(layout, seed):
+    """After a few decisions, the offered clusters are distinct clusters of frontier cells, nearest
+    first by path over seen floor clear of obstacles (``passable_from``); option 0 is the nearest frontier cell at least
+    ``MIN_FRONTIER_DISTANCE`` off (the frontier explorer's target), each option the nearest cell of
+    its cluster; the observation's rows describe them and the empty slots are zeros."""
+    from scipy import ndimage
+
+    from agents.goal_actions import CANDIDATE_FEATURES, CANDIDATE_SCALE
+
+    env = GoalActions(gym.make("ScoutSLAM-v0", layout=layout, slam=None, observation_keys=KEYS, **FAST), candidates=6)
+    assert env.action_space == gym.spaces.Discrete(6)
+    assert env.observation_space["frontier_candidates"].shape == (6, len(CANDIDATE_FEATURES))
+    obs, info = env.reset(seed=seed)
+    for _ in range(4):
+        obs, *_ = env.step(0)
+    follower = env.follower
+    options = follower.frontier_options()
+    assert 2 <= len(options) <= 6
+    grid = follower.map
+    blocked = grid.blocked()
+    frontier = grid.frontier(blocked)
+    start = grid.cell(follower._pose)
+    dist = _path_lengths(grid.passable_from(start, blocked), start)
+    rows, cols = np.nonzero(frontier & (dist >= 0))
+    far = (np.abs(rows - start[0]) + np.abs(cols - start[1])) * grid.resolution >= MIN_FRONTIER_DISTANCE
+    labels, _ = ndimage.label(frontier, structure=np.ones((3, 3), bool))
+    lengths = [len(path) - 1 for _, path, _ in options]
+    assert lengths == sorted(lengths) and lengths[0] == dist[rows[far], cols[far]].min()
+    assert len({labels[cell] for cell, _, _ in options}) == len(options)
+    for cell, path, size in options:
+        assert frontier[cell] and path[0] == start and path[-1] == cell and dist[cell] == len(path) - 1
+        same = (labels[rows, cols] == labels[cell]) & far
+        assert dist[cell] == dist[rows[same], cols[same]].min() and size == (labels == labels[cell]).sum()
+    table = obs["frontier_candidates"]
+    assert np.array_equal(table[:, 0], np.arange(6) < len(options)) and not table[len(options):].any()
+    assert np.allclose(table[: len(options), 1], np.array(lengths) * grid.resolution / CANDIDATE_SCALE)
+    x, y, theta = follower._pose
+    for row, (cell, _, _) in zip(table, options):
+        centre = grid.centres([cell])[0]
+        ahead, left = row[2:4] * CANDIDATE_SCALE
+        assert np.allclose([x + np.cos(theta) * ahead - np.sin(theta) * left,
+                            y + np.sin(theta) * ahead + np.cos(theta) * left], centre, atol=1e-4)
+
+
+def _two_door_follower():
+    """``_room_follower`` with a second doorway, in the east wall, farther from the robot at (0, 0)
+    once a wall inside the room makes the way there longer."""
+    follower, north = _room_follower("point")
+    follower.candidates = 4
+    grid = follower.map
+    east = grid.cell((2.0, 0.0))
+    grid.grid[east[0] - 3:east[0] + 4, east[1]] = FREE
+    wall = grid.cell((1.0, 0.0))
+    grid.grid[wall[0] - 5:wall[0] + 6, wall[1]] = OCCUPIED  # north-south, between the robot and the east door
+    follower._options = None
+    return follower, north, east
+
+
+def test_a_frontier_choice_drives_to_the_chosen_cluster():
+    """Choice 0 leads to the nearer doorway, choice 1 to the other; a choice past the clusters found
+    takes the nearest; with no frontier the goal is ``reach`` straight ahead; a choice that is not
+    an integer in [0, K) is a ValueError."""
+    follower, north, east = _two_door_follower()
+    options = follower.frontier_options()
+    assert len(options) == 2
+    ends = []
+    for choice in (0, 1, 3, np.int64(1), np.array([0])):
+        follower.set_goal(choice)
+        ends.append(follower.map.cell(follower.path[-1]))
+    near = lambda cell, door: abs(cell[0] - door[0]) <= 3 and abs(cell[1] - door[1]) <= 3  # noqa: E731
+    assert near(ends[0], north) and near(ends[1], east) and ends[2] == ends[0] == ends[4] and ends[3] == ends[1]
+    for bad in (-1, 4, 1.5, np.nan, [0, 1], "one", None):
+        with pytest.raises(ValueError, match="frontier choice"):
+            follower.set_goal(bad)
+    follower.map.grid[follower.map.grid == UNKNOWN] = FREE
+    follower._options = None
+    follower.set_goal(2)
+    assert not follower.frontier_options() and follower.path and follower.path[-1][0] > 2.5
+    with pytest.raises(ValueError, match="candidates"):
+        GoalFollower(candidates=-1)
+
+
+def test_a_robot_inside_the_obstacle_margin_can_plan_its_way_out():
+    """A robot on a cell marked occupied beside a wall (blocked all round by the margin) still has
+    a path onto clear floor through the unoccupied cells next to it, and nowhere through the wall."""
+    follower, _ = _room_follower("point")
+    grid = follower.map
+    start = grid.cell((-1.8, 0.0))  # a cell from the west wall, inside its margin
+    grid.grid[start] = OCCUPIED
+    blocked = grid.blocked()
+    clear = (grid.grid == FREE) & ~blocked
+    r, c = start
+    assert blocked[start] and not any(clear[n] for n in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)))
+    passable = grid.passable_from(start, blocked)
+    dist = _path_lengths(passable, start)
+    assert (dist[clear] > 0).any() and (dist[clear] >= 0).sum() == clear.sum()  # all of the room's clear floor
+    margin = max(1, round(grid.clearance / grid.resolution)) + 1  # the clearance margin's cells, and one
+    near = np.abs(np.indices(passable.shape) - np.array(start)[:, None, None]).sum(0) <= margin
+    assert np.array_equal(passable, clear | (near & (grid.grid != OCCUPIED)))
