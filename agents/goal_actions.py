@@ -51,6 +51,12 @@ MIN_FRONTIER_DISTANCE = 0.6  # metres: a frontier under the robot is seen by loo
 # that the features are of order one.
 CANDIDATE_FEATURES = ("present", "path_length", "ahead", "left", "log_cells")
 CANDIDATE_SCALE = 10.0
+CANDIDATES_KEY = "frontier_candidates"  # the observation key of the table
+
+
+def candidates_space(k: int) -> spaces.Box:
+    """The observation space of the ``CANDIDATES_KEY`` table of ``k`` frontier choices."""
+    return spaces.Box(-np.inf, np.inf, (k, len(CANDIDATE_FEATURES)), np.float32)
 
 
 class GoalFollower:
@@ -100,9 +106,10 @@ class GoalFollower:
         """The ``candidates`` nearest frontier clusters of the grid from the last observed pose:
         (its nearest cell, the path of cells to it, the cluster's cells) each, nearest first.
 
-        A breadth-first search over seen floor kept clear of obstacles (``EvidenceGrid.passable_from``:
-        as the frontier explorer plans, with a way out of the margin), reaches every cluster's nearest cell first; clusters are 8-connected frontier cells
-        (Yamauchi 1997), and a cell within ``MIN_FRONTIER_DISTANCE`` of the robot does not count."""
+        A breadth-first search over seen floor kept clear of obstacles, as the frontier explorer
+        plans (with a way out of the margin, ``EvidenceGrid.passable_from``), reaches every
+        cluster's nearest cell first; clusters are 8-connected frontier cells (Yamauchi 1997), and
+        a cell within ``MIN_FRONTIER_DISTANCE`` of the robot does not count."""
         if self._options is not None:
             return self._options
         from scipy import ndimage
@@ -115,11 +122,11 @@ class GoalFollower:
         cells = np.array(list(parent))  # in breadth-first order: nearest first
         label = labels[cells[:, 0], cells[:, 1]]
         far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
-        found, first = np.unique(label[far & (label > 0)], return_index=True)
-        order = np.flatnonzero(far & (label > 0))[first]
+        counted = np.flatnonzero(far & (label > 0))
+        _, first = np.unique(label[counted], return_index=True)  # each cluster's first reached cell
         sizes = np.bincount(labels.ravel())
         self._options = []
-        for index in np.sort(order)[: self.candidates]:
+        for index in np.sort(counted[first])[: self.candidates]:
             cell = tuple(int(v) for v in cells[index])
             self._options.append((cell, path_to(parent, cell), int(sizes[labels[cell]])))
         return self._options
@@ -228,7 +235,8 @@ class GoalActions(gym.Wrapper):
       the estimated pose; non-finite or wrongly shaped actions raise ``ValueError``. With
       ``candidates=K``: ``Discrete(K)``, the frontier cluster to drive to (``GoalFollower``).
     - Observation: the inner ``Dict`` restricted to ``policy_keys``; with ``candidates=K``, also
-      ``frontier_candidates``, ``Box(-inf, inf, (K, len(CANDIDATE_FEATURES)), float32)``.
+      ``frontier_candidates`` (``CANDIDATES_KEY``), ``candidates_space(K)``: ``Box(-inf, inf,
+      (K, len(CANDIDATE_FEATURES)), float32)``.
     - Reward: the sum of the inner rewards over the decision's steps; ``terminated`` and
       ``truncated`` are the last step's, and ``info`` is its info with ``decision_steps``.
     - Reset: the inner reset, and an empty occupancy grid.
@@ -254,8 +262,8 @@ class GoalActions(gym.Wrapper):
         self.follower = GoalFollower(reach=reach, decision_steps=decision_steps, target=target, candidates=candidates)
         self.observation_space = spaces.Dict({k: inner.spaces[k] for k in keys})
         if self.follower.candidates:
-            self.observation_space = spaces.Dict({**self.observation_space.spaces, "frontier_candidates": spaces.Box(
-                -np.inf, np.inf, (self.follower.candidates, len(CANDIDATE_FEATURES)), np.float32)})
+            self.observation_space = spaces.Dict({**self.observation_space.spaces,
+                                                  CANDIDATES_KEY: candidates_space(self.follower.candidates)})
             self.action_space = spaces.Discrete(self.follower.candidates)
         else:
             self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -290,5 +298,5 @@ def policy_observation(observation, policy_keys, follower: GoalFollower) -> dict
     ``policy_keys``, and with frontier choices the follower's ``frontier_candidates``."""
     seen = {k: observation[k] for k in policy_keys}
     if follower.candidates:
-        seen["frontier_candidates"] = follower.frontier_candidates()
+        seen[CANDIDATES_KEY] = follower.frontier_candidates()
     return seen

@@ -571,10 +571,9 @@ class PPOPolicy:
                 raise ValueError(f"the environment's observation space {space} lacks keys of {self.env_kwargs['observation_keys']}")
             space = spaces.Dict({k: space.spaces[k] for k in self.policy_keys})
             if self.follower is not None and self.follower.candidates:
-                from agents.goal_actions import CANDIDATE_FEATURES
+                from agents.goal_actions import CANDIDATES_KEY, candidates_space
 
-                space = spaces.Dict({**space.spaces, "frontier_candidates": spaces.Box(
-                    -np.inf, np.inf, (self.follower.candidates, len(CANDIDATE_FEATURES)), np.float32)})
+                space = spaces.Dict({**space.spaces, CANDIDATES_KEY: candidates_space(self.follower.candidates)})
         if _policy_space(space) != self.policy.observation_space:
             raise ValueError(f"the environment's observation space {space} is not the model's "
                              f"{self.policy.observation_space} (a setting such as local_map_size, local_map_scales, "
