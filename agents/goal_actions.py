@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from agents.evidence_grid import EvidenceGrid, breadth_first, path_to
+from agents.evidence_grid import OCCUPIED, EvidenceGrid, breadth_first, path_to
 from agents.policies import steer
 from slam_gym import validation as check
 
@@ -45,6 +45,14 @@ FOLLOWER_KEYS = ("pose_estimate", "ranges")
 # 2019); "frontier" falls back to "point" when no frontier lies in the window.
 TARGETS = ("point", "frontier")
 MIN_FRONTIER_DISTANCE = 0.6  # metres: a frontier under the robot is seen by looking round, not by driving
+# Frontier choices give a goal up when a decision ends farther than ARRIVED from it after a bump or
+# having come less than MIN_PROGRESS nearer; frontier cells within UNREACHABLE_RADIUS of a goal
+# given up are not offered again that episode (metres).
+ARRIVED, MIN_PROGRESS, UNREACHABLE_RADIUS = 0.4, 0.1, 0.5
+# A frontier choice that moved the robot less than STUCK_DISTANCE (metres) leaves it wedged; the
+# next decision first turns on the spot for ESCAPE_STEPS steps.
+STUCK_DISTANCE, ESCAPE_STEPS = 0.05, 6
+BUMP_REACH = 0.15  # metres ahead of the pose where a bump marks the grid occupied (frontier choices)
 # Per frontier-cluster slot of ``frontier_candidates``: 1 for a cluster (0: an empty slot, all
 # zeros); the path length to it; its nearest cell ahead of and to the left of the estimated pose;
 # the cluster's length (cells), log-scaled. Distances are in units of CANDIDATE_SCALE metres so
@@ -90,6 +98,11 @@ class GoalFollower:
         self.backing = 0
         self._pose = None
         self._options = None
+        self.unreachable: list[np.ndarray] = []  # frontier goals given up (frontier choices)
+        self._decision = None  # (start position, bumped) of the current frontier choice
+        self._escape = 0  # steps left of turning on the spot to get free (frontier choices)
+        self._last_command = None
+        self._stuck = 0  # decisions that did not move the robot
 
     @property
     def needs_goal(self) -> bool:
@@ -101,6 +114,39 @@ class GoalFollower:
         self._pose = np.asarray(observation["pose_estimate"], dtype=float)
         self.map.integrate(self._pose, np.asarray(observation["ranges"], dtype=float))
         self._options = None  # frontier clusters of the last map, found when asked for
+        if self._decision is not None and self.needs_goal:
+            self._judge_decision()
+
+    def _mark_bump(self) -> None:
+        """Lay a bump into the grid (frontier choices): the cell ``BUMP_REACH`` ahead of the pose
+        (behind it when the last command reversed) becomes occupied, as a bumper marks a costmap.
+        The ring can miss what stops the body (a door jamb between two rays, a corner the path
+        cuts), and a plan through it would bump there again and again."""
+        sign = -1.0 if self._last_command is not None and self._last_command.sum() < 0 else 1.0
+        x, y, theta = self._pose
+        start = self.map.cell(self._pose)
+        for reach in (BUMP_REACH, BUMP_REACH + self.map.resolution):
+            cell = self.map.cell((x + sign * reach * np.cos(theta), y + sign * reach * np.sin(theta)))
+            if cell != start:
+                self.map.grid[cell] = OCCUPIED
+                return
+
+    def _judge_decision(self) -> None:
+        """At the end of a frontier choice: a goal not reached after a bump, or without coming
+        ``MIN_PROGRESS`` nearer, is given up (``unreachable``): a frontier seen past a corner may
+        lie in the grid's free cells and yet not be reachable, and choosing it again and again
+        would hold the robot there (frontier explorers blacklist such goals)."""
+        start, bumped = self._decision
+        self._decision = None
+        position = self._pose[:2]
+        left = np.hypot(*(self.goal - position))
+        if left > ARRIVED and (bumped or np.hypot(*(self.goal - start)) - left < MIN_PROGRESS):
+            self.unreachable.append(self.goal.copy())
+        if np.hypot(*(position - start)) < STUCK_DISTANCE:
+            # Wedged (backing off did not free the body): the next decision starts by turning on
+            # the spot, each time the other way, as the frontier explorer's random-walk fallback does.
+            self._stuck += 1
+            self._escape = ESCAPE_STEPS
 
     def frontier_options(self) -> list[tuple[tuple[int, int], list, int]]:
         """The ``candidates`` nearest frontier clusters of the grid from the last observed pose:
@@ -109,7 +155,8 @@ class GoalFollower:
         A breadth-first search over seen floor kept clear of obstacles, as the frontier explorer
         plans (with a way out of the margin, ``EvidenceGrid.passable_from``), reaches every
         cluster's nearest cell first; clusters are 8-connected frontier cells (Yamauchi 1997), and
-        a cell within ``MIN_FRONTIER_DISTANCE`` of the robot does not count."""
+        a cell within ``MIN_FRONTIER_DISTANCE`` of the robot, or within ``UNREACHABLE_RADIUS`` of
+        a goal given up this episode (``unreachable``), does not count."""
         if self._options is not None:
             return self._options
         from scipy import ndimage
@@ -123,6 +170,11 @@ class GoalFollower:
         label = labels[cells[:, 0], cells[:, 1]]
         far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
         counted = np.flatnonzero(far & (label > 0))
+        if self.unreachable:
+            centres = self.map.origin + (cells[counted][:, ::-1] + 0.5) * self.map.resolution
+            given_up = np.array(self.unreachable)
+            near = ((centres[:, None, :] - given_up[None]) ** 2).sum(-1).min(axis=1) < UNREACHABLE_RADIUS**2
+            counted = counted[~near]
         _, first = np.unique(label[counted], return_index=True)  # each cluster's first reached cell
         sizes = np.bincount(labels.ravel())
         self._options = []
@@ -170,10 +222,13 @@ class GoalFollower:
                 cell, path, _ = options[index if index < len(options) else 0]
                 self.goal = self.map.centres([cell])[0]
                 self.path = self.map.centres(path[2::3] + [cell] if len(path) > 1 else [])
+                self._decision = (self._pose[:2].copy(), False)
                 return
             action = (1.0, 0.0)  # no frontier in sight: straight ahead
         self.goal = self.goal_point(action)
         self.path = self._plan()
+        if self.candidates and not self.path:
+            self.backing = 4  # hemmed in with nothing to choose: back off, then plan again
 
     def _plan(self) -> list[np.ndarray]:
         """Waypoints (every third cell, and the last) of a shortest path to the reached cell
@@ -197,8 +252,19 @@ class GoalFollower:
 
     def act(self, info: dict) -> np.ndarray:
         """The wheel command of one step of the current decision (``info``: the last step's)."""
+        self._last_command = self._command(info)
+        return self._last_command
+
+    def _command(self, info: dict) -> np.ndarray:
         pose = self._pose
         self.steps_left -= 1
+        if info.get("collision") and self._decision is not None:
+            self._decision = (self._decision[0], True)
+            self._mark_bump()
+        if self._escape > 0:
+            self._escape -= 1
+            turn = 0.6 if self._stuck % 2 else -0.6
+            return np.array([-turn, turn], np.float32)
         if info.get("collision") and self.backing == 0:
             self.backing = 4
         if self.backing > 0:
@@ -211,7 +277,7 @@ class GoalFollower:
         if not self.path:
             self.steps_left = 0  # arrived, or no step leads nearer: look round and decide again
             return np.array([-0.6, 0.6], np.float32)
-        if len(self.path) == 1 and np.hypot(*(self.path[0] - pose[:2])) < 0.4:
+        if len(self.path) == 1 and np.hypot(*(self.path[0] - pose[:2])) < ARRIVED:
             self.steps_left = 0  # the goal is as good as reached
         return steer(pose[0], pose[1], pose[2], self.path[0])
 
