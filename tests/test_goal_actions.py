@@ -265,3 +265,62 @@ def test_a_robot_inside_the_obstacle_margin_can_plan_its_way_out():
     margin = max(1, round(grid.clearance / grid.resolution)) + 1  # the clearance margin's cells, and one
     near = np.abs(np.indices(passable.shape) - np.array(start)[:, None, None]).sum(0) <= margin
     assert np.array_equal(passable, clear | (near & (grid.grid != OCCUPIED)))
+
+
+def test_a_bump_on_a_frontier_choice_marks_the_grid_and_an_unreached_goal_is_given_up():
+    """A bump (``info["collision"]``) after a forward command marks the cell ``BUMP_REACH`` ahead
+    occupied, after a reverse one the cell behind; a decision that ends short of its goal after
+    a bump gives the goal up, and cells near it are not offered again; a decision that leaves
+    the robot where it was starts the next one turning on the spot."""
+    from agents.goal_actions import BUMP_REACH, ESCAPE_STEPS, UNREACHABLE_RADIUS
+
+    follower, north, east = _two_door_follower()
+    follower._pose = np.array([0.0, 0.0, np.pi / 2])  # facing the north doorway
+    follower._options = None
+    follower.set_goal(0)
+    goal = follower.goal.copy()
+    assert np.hypot(*(goal - follower.map.centres([north])[0])) < 0.7
+    start = follower.map.cell((0.0, 0.0))
+    ahead, behind = follower.map.cell((0.0, BUMP_REACH)), follower.map.cell((0.0, -BUMP_REACH))
+    if ahead == start:  # the robot's own cell is never marked: the next one along is
+        ahead = follower.map.cell((0.0, BUMP_REACH + follower.map.resolution))
+    assert follower.map.grid[ahead] == FREE and follower.map.grid[behind] == FREE
+    assert follower.act({}).min() > 0  # driving on
+    assert follower.act({"collision": True}).max() < 0  # the bump marks ahead, then backs off
+    assert follower.map.grid[ahead] == OCCUPIED and follower.map.grid[behind] == FREE
+    follower.act({"collision": True})  # a bump while reversing marks the cell behind
+    assert follower.map.grid[behind] == OCCUPIED
+    follower.steps_left = 0  # the decision ends here, short of the doorway
+    follower._judge_decision()
+    assert len(follower.unreachable) == 1 and np.array_equal(follower.unreachable[0], goal)
+    follower._options = None
+    for cell, _, _ in follower.frontier_options():
+        assert np.hypot(*(follower.map.centres([cell])[0] - goal)) >= UNREACHABLE_RADIUS
+    # the robot did not move during that decision: the next one starts by turning on the spot
+    follower.set_goal(0)
+    turns = np.array([follower.act({}) for _ in range(ESCAPE_STEPS)])
+    assert np.all(turns[:, 0] == -turns[:, 1]) and np.all(turns[:, 0] != 0)
+    assert not np.all(follower.act({}) == turns[0])
+
+
+@pytest.mark.parametrize("seed", [104, 108])
+def test_always_the_nearest_frontier_choice_never_stalls_in_the_office(seed):
+    """Choosing the nearest frontier cluster at every decision, with the filter's own estimate:
+    on these two starts the robot meets an obstacle its ring reads past, which the bumps mark,
+    so it neither keeps driving into it nor stays there. No 200 steps pass without new floor
+    seen (unmarked, it stayed there for the last 500 steps, covering 0.17 to 0.19), and the
+    episode covers more than a quarter of the office (the frontier explorer: 0.37 to 0.40)."""
+    keys = ("local_map", "odometry", "pose_uncertainty") + FOLLOWER_KEYS
+    env = GoalActions(gym.make("ScoutSLAM-v0", layout="office", observation_keys=keys, max_episode_steps=1000),
+                      candidates=4)
+    env.reset(seed=seed)
+    steps, last_gain, coverage = 0, 0, 0.0
+    while True:
+        _, _, terminated, truncated, info = env.step(0)
+        steps += info["decision_steps"]
+        if info["coverage"] > coverage + 1e-3:
+            coverage, last_gain = info["coverage"], steps
+        assert steps - last_gain < 200, (steps, coverage)
+        if terminated or truncated:
+            break
+    assert info["coverage"] >= 0.27, info["coverage"]
