@@ -371,11 +371,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rollout-steps", type=_positive_int, default=None,
                    help="PPO steps per environment between updates (the recipe's unless given)")
     p.add_argument("--actions", choices=["goal", "wheels"], default=None,
-                   help="goal (default with --policy-type multi): pick a point on the map every 25 steps, a planner "
-                        "drives there; wheels (default with mlp): wheel speeds every step")
+                   help="goal (default with --policy-type multi): pick a frontier cluster (or a point) on the map "
+                        "every 25 steps, a planner drives there; wheels (default with mlp): wheel speeds every step")
     p.add_argument("--goal-target", choices=["point", "frontier"], default=None,
-                   help="with goal actions, drive to the reached cell (point) or frontier cell (frontier) nearest "
-                        "the goal (the recipe's unless given)")
+                   help="with point goals (--goal-candidates 0), drive to the reached cell (point) or frontier "
+                        "cell (frontier) nearest the goal (the recipe's unless given)")
     p.add_argument("--goal-candidates", type=_non_negative_int, default=None,
                    help="with goal actions, K > 0: choose one of the K nearest frontier clusters instead of a point "
                         "(a Discrete(K) action; observation key frontier_candidates); 0: point goals (the recipe's "

@@ -12,13 +12,16 @@ The recipe (``train``; ``slam-gym train``):
   buildings (``layout="random"``, a new one every episode) with ``TRAIN_CONFIG``: the local map
   with a second view 4 times coarser and a collision penalty of 0.3; one torch thread in every
   process (with two threads on two cores PPO runs several times slower);
-- actions (``actions``, one of ``ACTION_MODES``): ``"goal"`` (the default), a point on the map
-  every 25 steps that a planner on the robot's own readings drives to (``agents.goal_actions``,
-  the split of Active Neural SLAM, Chaplot et al. 2020, Sec. 3), PPO with ``GOAL_PPO_SETTINGS``
-  (one PPO step per decision); or ``"wheels"``, the wheel speeds every step, PPO with
-  ``PPO_SETTINGS`` (gamma 0.995). Either way the Gaussian policy starts at SD e^-1
-  (``LOG_STD_INIT``), and ``timesteps``, ``eval_every`` and ``checkpoint_every`` count
-  environment steps;
+- actions (``actions``, one of ``ACTION_MODES``): ``"goal"`` (the default), a decision every 25
+  steps (or on arrival) that a planner on the robot's own readings carries out
+  (``agents.goal_actions``, the split of Active Neural SLAM, Chaplot et al. 2020, Sec. 3): with
+  ``GOAL_SETTINGS`` (``candidates`` 4) a choice among the 4 nearest frontier clusters on the
+  robot's map, whose table (``frontier_candidates``) the MLP reads too (a learnt frontier
+  selector, Niroui et al. 2019), or with ``candidates=0`` a point up to 8 m off; PPO with
+  ``GOAL_PPO_SETTINGS`` (one PPO step per decision); or ``"wheels"``, the wheel speeds every step,
+  PPO with ``PPO_SETTINGS`` (gamma 0.995). A Gaussian policy (points, wheels) starts at SD e^-1
+  (``LOG_STD_INIT``); ``timesteps``, ``eval_every`` and ``checkpoint_every`` count environment
+  steps;
 - logs: ``progress.csv`` (SB3's logger; TensorBoard too when it is installed), ``monitor/``
   (every training episode's return, length and final coverage), ``eval.csv`` (every
   ``eval_every`` steps, the deterministic policy's coverage on held-out seeds ``EVAL_SEEDS`` of
@@ -54,12 +57,15 @@ LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
 ENV_ID = "slam_gym:ScoutSLAM-v0"
 POLICY_TYPES = ("multi", "mlp")
 # "wheels": the policy sets the wheel speeds every step; "goal": every GOAL_SETTINGS
-# ["decision_steps"] steps it picks a point on its map and a planner drives there
+# ["decision_steps"] steps it picks a frontier cluster (or a point) on its map and a planner
+# drives there
 # (``agents.goal_actions``, as in Active Neural SLAM).
 ACTION_MODES = ("goal", "wheels")
-# "candidates": 0 for point goals; K > 0 for a choice among the K nearest frontier clusters
-# (``agents.goal_actions``).
-GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point", "candidates": 0}
+# "candidates": K > 0 for a choice among the K nearest frontier clusters, 0 for point goals
+# (``agents.goal_actions``; "target" applies to points). Four: a random building offers one to
+# three clusters most of the time and the office up to eight, and a slot that is mostly empty
+# costs nothing (an empty slot's choice takes the nearest cluster).
+GOAL_SETTINGS = {"reach": 8.0, "decision_steps": 25, "target": "point", "candidates": 4}
 # Held out (training seeds its environments with seed .. seed + n_envs - 1). Coverage on random
 # buildings varies from seed to seed by about 0.15 and in the office by about 0.02, so twelve
 # random buildings (a standard error near 0.04) and three office starts; the selection score is
@@ -145,7 +151,8 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     this much time has passed since it started. The run ends at the first PPO update after either
     budget. ``rollout_steps``: PPO steps per environment between updates (the recipe's
     ``n_steps`` unless given; smaller for a quick try). ``goal``: goal-follower settings over
-    ``GOAL_SETTINGS`` (``GoalFollower``'s ``reach``, ``decision_steps``, ``target``)."""
+    ``GOAL_SETTINGS`` (``GoalFollower``'s ``reach``, ``decision_steps``, ``target``,
+    ``candidates``)."""
     _require_sb3()
     import torch
     from stable_baselines3 import PPO

@@ -91,8 +91,8 @@ def test_seed_ranges():
     assert parse_seeds("0-3") == [0, 1, 2, 3] and parse_seeds("2,5") == [2, 5] and parse_seeds("7") == [7]
 
 
-@pytest.mark.parametrize("actions,goal", [("goal", {"target": "frontier"}), ("goal", {"candidates": 4}),
-                                          ("wheels", {})])
+@pytest.mark.parametrize("actions,goal", [("goal", {"target": "frontier", "candidates": 0}),
+                                          ("goal", {"candidates": 4}), ("wheels", {})])
 def test_training_on_spawned_environments_from_the_command_line(tmp_path, actions, goal):
     """``slam-gym train --envs 2``: the workers are spawned processes that import nothing of the
     parent's, so the environment id (and the goal-actions wrapper) must load there. With frontier
@@ -130,12 +130,11 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     """The recipe end to end at smoke size: local-map CNN, held-out evaluation, checkpoint,
     learning curve, resume, then the weights-only model loads and acts in ``slam-gym eval``."""
     pytest.importorskip("stable_baselines3")
-    from agents.rl import EVAL_SEEDS, PPOPolicy
+    from agents.rl import EVAL_SEEDS, GOAL_SETTINGS, PPOPolicy
 
     out = tmp_path / "ppo"
     fast = ["--envs", "1", "--max-steps", "64", "--config", "slam=odometry,camera_shape=[36,64],layout=random",
-            "--eval-every", "512", "--checkpoint-every", "512", "--rollout-steps", "8", "--goal-target", "frontier",
-            "--out", str(out)]
+            "--eval-every", "512", "--checkpoint-every", "512", "--rollout-steps", "8", "--out", str(out)]
     assert main(["train", "--timesteps", "512"] + fast) == 0
     assert not [p for p in os.listdir(out) if p.startswith(".")]  # no half-written temp file
     for name in ("ppo_model.pt", "ppo_model.json", "best_model.pt", "checkpoint.pt", "eval.csv", "progress.csv",
@@ -175,7 +174,7 @@ def test_short_ppo_training_saves_a_model_that_loads_and_acts(tmp_path):
     from agents.evaluation import run_episode
     from agents.rl import rollout_coverage
 
-    assert policy.actions == "goal" and policy.follower.target == "frontier"
+    assert policy.actions == "goal" and policy.follower.candidates == GOAL_SETTINGS["candidates"] > 0
     stepwise = run_episode(f"ppo:{out / 'ppo_model.pt'}", "random", 7, {}, max_steps=64)[0]["coverage"]
     assert stepwise == rollout_coverage(policy.policy, policy.env_kwargs, "random", 7, 64, "goal", policy.policy_keys,
                                         policy.meta["goal"])
