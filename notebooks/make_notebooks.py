@@ -277,10 +277,12 @@ NOTEBOOKS["rl_exploration.ipynb"] = [
 The shipped PPO baseline (`agents/models/ppo_exploration.pt`, trained by `slam-gym train` on
 random buildings: a CNN on the egocentric `local_map` built from the SLAM's pose estimate, plus
 an MLP on the odometry and the pose uncertainty) against the random walk and the frontier
-explorer, on a random building it never trained on. Its actions are goals: every 25 steps it
-picks a point on its map, and a planner on the robot's own range readings drives there
-(`agents.goal_actions`). The learning curve is the one recorded while it trained; retrain it
-(an hour on two cores) with
+explorer, on a random building it never trained on. Its actions are frontier choices: every 25
+steps it picks one of the 4 nearest frontier clusters on its map (a table of them,
+`frontier_candidates`, is part of what it reads), and a planner on the robot's own range
+readings drives there (`agents.goal_actions`). It learnt to take the nearest cluster, the
+frontier explorer's rule. The learning curve is the one recorded while it trained; retrain it
+(at most an hour on two cores) with
 
 ```
 slam-gym train --timesteps 3000000 --minutes 60 --envs 2 --out out/train
