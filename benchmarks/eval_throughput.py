@@ -4,7 +4,7 @@ The peer of each figure is the same work measured in the same run: 2 workers aga
 (the ``slam-gym train`` recipe: CNN on ``local_map``, random buildings, feature SLAM; with goal
 actions, the default, and with wheel actions) on 2 and 4 vectorised environments against 1. Each
 training run lasts ``--rollouts`` PPO rollouts and updates per environment (a rollout is
-``n_steps`` PPO steps per environment, 25 environment steps each with goal actions), and the rate
+``n_steps`` PPO steps per environment, up to 25 environment steps each with goal actions), and the rate
 is environment steps per second over the whole run. Usage:
 
     python benchmarks/eval_throughput.py [--episodes 8] [--max-steps 300] [--rollouts 2]
