@@ -96,11 +96,12 @@ class EvidenceGrid:
         blocked = self.blocked() if blocked is None else blocked
         passable = (self.grid == FREE) & ~blocked
         reach = max(1, int(round(self.clearance / self.resolution))) + 1
+        n_rows, n_cols = self.grid.shape
         r0, c0 = max(start[0] - reach, 0), max(start[1] - reach, 0)
-        rows, cols = np.ogrid[r0:start[0] + reach + 1, c0:start[1] + reach + 1]
-        window = passable[r0:start[0] + reach + 1, c0:start[1] + reach + 1]
+        r1, c1 = min(start[0] + reach + 1, n_rows), min(start[1] + reach + 1, n_cols)
+        rows, cols = np.ogrid[r0:r1, c0:c1]
         near = np.abs(rows - start[0]) + np.abs(cols - start[1]) <= reach
-        window |= near & (self.grid[r0:start[0] + reach + 1, c0:start[1] + reach + 1] != OCCUPIED)
+        passable[r0:r1, c0:c1] |= near & (self.grid[r0:r1, c0:c1] != OCCUPIED)
         return passable
 
     def frontier(self, blocked: np.ndarray | None = None) -> np.ndarray:

@@ -87,6 +87,9 @@ class GoalFollower:
         self.decision_steps = check.integer("decision_steps", decision_steps, 1)
         self.target = check.choice("target", target, TARGETS)
         self.candidates = check.integer("candidates", candidates, 0)
+        if self.candidates and self.target != "point":
+            raise ValueError(f"target={self.target!r} applies to point goals: with candidates={self.candidates} "
+                             "the goal is a frontier already (set candidates=0 for point goals)")
         self.map = EvidenceGrid(resolution=resolution, clearance=clearance)
         self.reset()
 
@@ -99,7 +102,7 @@ class GoalFollower:
         self._pose = None
         self._options = None
         self.unreachable: list[np.ndarray] = []  # frontier goals given up (frontier choices)
-        self._decision = None  # (start position, bumped) of the current frontier choice
+        self._decision = None  # (start position, path length in cells, bumped) of a frontier choice
         self._escape = 0  # steps left of turning on the spot to get free (frontier choices)
         self._last_command = None
         self._stuck = 0  # decisions that did not move the robot
@@ -109,11 +112,17 @@ class GoalFollower:
         """True when the current decision is over (or none was made)."""
         return self.steps_left <= 0
 
-    def observe(self, observation) -> None:
-        """Lay one observation's ``ranges`` into the grid from its ``pose_estimate`` (once per step)."""
+    def observe(self, observation, info: dict | None = None) -> None:
+        """Lay one observation's ``ranges`` into the grid from its ``pose_estimate`` (once per
+        step); ``info``: the same step's, whose ``collision`` frontier choices lay into the grid
+        (``_mark_bump``) and count against the decision under way."""
         self._pose = np.asarray(observation["pose_estimate"], dtype=float)
         self.map.integrate(self._pose, np.asarray(observation["ranges"], dtype=float))
         self._options = None  # frontier clusters of the last map, found when asked for
+        if self.candidates and info is not None and info.get("collision"):
+            self._mark_bump()
+            if self._decision is not None:
+                self._decision = (*self._decision[:2], True)
         if self._decision is not None and self.needs_goal:
             self._judge_decision()
 
@@ -132,21 +141,40 @@ class GoalFollower:
                 return
 
     def _judge_decision(self) -> None:
-        """At the end of a frontier choice: a goal not reached after a bump, or without coming
-        ``MIN_PROGRESS`` nearer, is given up (``unreachable``): a frontier seen past a corner may
-        lie in the grid's free cells and yet not be reachable, and choosing it again and again
-        would hold the robot there (frontier explorers blacklist such goals)."""
-        start, bumped = self._decision
+        """At the end of a frontier choice: a goal not reached after a bump, or without its path
+        (over ``passable_from``) growing ``MIN_PROGRESS`` shorter, is given up (``unreachable``):
+        a frontier seen past a corner may lie in the grid's free cells and yet not be reachable,
+        and choosing it again and again would hold the robot there (frontier explorers blacklist
+        such goals). A decision that left the robot where it was, short of its goal, makes the
+        next one start by turning on the spot."""
+        start, length, bumped = self._decision
         self._decision = None
         position = self._pose[:2]
-        left = np.hypot(*(self.goal - position))
-        if left > ARRIVED and (bumped or np.hypot(*(self.goal - start)) - left < MIN_PROGRESS):
+        if np.hypot(*(self.goal - position)) <= ARRIVED:
+            return
+        left = self._path_cells(self.goal)
+        progress = (length - left) * self.map.resolution if left is not None else -np.inf
+        if (bumped or progress < MIN_PROGRESS) and not any(
+                np.hypot(*(self.goal - p)) < UNREACHABLE_RADIUS for p in self.unreachable):
             self.unreachable.append(self.goal.copy())
         if np.hypot(*(position - start)) < STUCK_DISTANCE:
-            # Wedged (backing off did not free the body): the next decision starts by turning on
-            # the spot, each time the other way, as the frontier explorer's random-walk fallback does.
+            # Wedged (backing off did not free the body): turn on the spot, each time the other
+            # way, as the frontier explorer's random-walk fallback does.
             self._stuck += 1
             self._escape = ESCAPE_STEPS
+
+    def _path_cells(self, point) -> int | None:
+        """Length (cells) of the shortest path from the last pose to ``point`` over
+        ``passable_from``; None when there is none."""
+        path = self._path_to_cell(self.map.cell(point))
+        return None if path is None else len(path) - 1
+
+    def _path_to_cell(self, target: tuple[int, int]) -> list | None:
+        """The cells of a shortest path from the last pose to ``target`` over ``passable_from``
+        (None when there is none)."""
+        start = self.map.cell(self._pose)
+        parent, reached = breadth_first(start, self.map.passable_from(start), lambda cell: cell == target)
+        return None if reached is None else path_to(parent, reached)
 
     def frontier_options(self) -> list[tuple[tuple[int, int], list, int]]:
         """The ``candidates`` nearest frontier clusters of the grid from the last observed pose:
@@ -168,10 +196,9 @@ class GoalFollower:
         parent, _ = breadth_first(start, self.map.passable_from(start, blocked))
         cells = np.array(list(parent))  # in breadth-first order: nearest first
         label = labels[cells[:, 0], cells[:, 1]]
-        far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
-        counted = np.flatnonzero(far & (label > 0))
+        counted = np.flatnonzero(self._far(cells, start) & (label > 0))
         if self.unreachable:
-            centres = self.map.origin + (cells[counted][:, ::-1] + 0.5) * self.map.resolution
+            centres = np.array(self.map.centres(cells[counted])).reshape(-1, 2)
             given_up = np.array(self.unreachable)
             near = ((centres[:, None, :] - given_up[None]) ** 2).sum(-1).min(axis=1) < UNREACHABLE_RADIUS**2
             counted = counted[~near]
@@ -213,19 +240,21 @@ class GoalFollower:
         choices, ``action`` is the index of one of ``frontier_options``)."""
         if self._pose is None:
             raise ValueError("observe() an observation before setting a goal")
+        index = _choice(action, self.candidates) if self.candidates else None
+        goal = None if self.candidates else self.goal_point(action)
         self.steps_left = self.decision_steps
         self.backing = 0
+        self._decision = None
         if self.candidates:
-            index = _choice(action, self.candidates)
             options = self.frontier_options()
             if options:
                 cell, path, _ = options[index if index < len(options) else 0]
                 self.goal = self.map.centres([cell])[0]
-                self.path = self.map.centres(path[2::3] + [cell] if len(path) > 1 else [])
-                self._decision = (self._pose[:2].copy(), False)
+                self.path = self._waypoints(path)
+                self._decision = (self._pose[:2].copy(), len(path) - 1, False)
                 return
-            action = (1.0, 0.0)  # no frontier in sight: straight ahead
-        self.goal = self.goal_point(action)
+            goal = self.goal_point((1.0, 0.0))  # no frontier in sight: straight ahead
+        self.goal = goal
         self.path = self._plan()
         if self.candidates and not self.path:
             self.backing = 4  # hemmed in with nothing to choose: back off, then plan again
@@ -243,12 +272,20 @@ class GoalFollower:
             cells = np.array(list(parent))
             if self.target == "frontier":
                 frontier = self.map.frontier(blocked)[cells[:, 0], cells[:, 1]]
-                far = np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
+                far = self._far(cells, start)
                 if np.any(frontier & far):
                     cells = cells[frontier & far]
             d2 = ((cells - np.array(target)) ** 2).sum(axis=1)
             reached = tuple(int(v) for v in cells[int(np.argmin(d2))])  # first reached among the nearest
-        return self.map.centres(path_to(parent, reached)[2::3] + [reached] if reached != start else [])
+        return self._waypoints(path_to(parent, reached))
+
+    def _far(self, cells: np.ndarray, start) -> np.ndarray:
+        """(k,) bool: the (k, 2) ``cells`` at least ``MIN_FRONTIER_DISTANCE`` (city-block) from ``start``."""
+        return np.abs(cells - np.array(start)).sum(axis=1) * self.map.resolution >= MIN_FRONTIER_DISTANCE
+
+    def _waypoints(self, path: list) -> list[np.ndarray]:
+        """The map points of every third cell of a path of cells (start first) and of its last."""
+        return self.map.centres(path[2::3] + [path[-1]] if len(path) > 1 else [])
 
     def act(self, info: dict) -> np.ndarray:
         """The wheel command of one step of the current decision (``info``: the last step's)."""
@@ -257,20 +294,18 @@ class GoalFollower:
 
     def _command(self, info: dict) -> np.ndarray:
         pose = self._pose
-        self.steps_left -= 1
-        if info.get("collision") and self._decision is not None:
-            self._decision = (self._decision[0], True)
-            self._mark_bump()
-        if self._escape > 0:
+        if self._escape > 0:  # turning free comes before the decision's own steps
             self._escape -= 1
             turn = 0.6 if self._stuck % 2 else -0.6
             return np.array([-turn, turn], np.float32)
+        self.steps_left -= 1
         if info.get("collision") and self.backing == 0:
             self.backing = 4
         if self.backing > 0:
             self.backing -= 1
             if self.backing == 0:
-                self.path = self._plan()
+                path = self._path_to_cell(self.map.cell(self.goal)) if self._decision is not None else None
+                self.path = self._waypoints(path) if path is not None else self._plan()
             return np.array([-0.5, -0.5], np.float32)
         while self.path and np.hypot(*(self.path[0] - pose[:2])) < 0.25:
             self.path.pop(0)
@@ -286,7 +321,7 @@ def _choice(action, n: int) -> int:
     """The integer index in [0, n) that ``action`` (a number or a one-element array) holds."""
     try:
         a = np.asarray(action).reshape(-1)
-        ok = a.shape == (1,) and np.isfinite(a[0]) and float(a[0]) == int(a[0]) and 0 <= int(a[0]) < n
+        ok = a.shape == (1,) and a.dtype.kind in "iu" and 0 <= int(a[0]) < n  # not bool, not float
     except (TypeError, ValueError):
         ok = False
     if not ok:
@@ -350,7 +385,7 @@ class GoalActions(gym.Wrapper):
         total, steps = 0.0, 0
         while True:
             observation, reward, terminated, truncated, info = self.env.step(self.follower.act(self._info))
-            self.follower.observe(observation)
+            self.follower.observe(observation, info)
             self._info = info
             total += float(reward)
             steps += 1

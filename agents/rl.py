@@ -174,6 +174,8 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     unknown = sorted(set(goal or {}) - set(GOAL_SETTINGS))
     if unknown:
         raise ValueError(f"goal settings {unknown}: choose from {sorted(GOAL_SETTINGS)}")
+    if goal and actions != "goal":
+        raise ValueError(f"goal settings {sorted(goal)} apply to goal actions, not actions={actions!r}")
     goal = {**GOAL_SETTINGS, **(goal or {})}
     probe = make_env(kwargs, actions, policy_keys, goal)  # validate the configuration before starting workers
     if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
@@ -187,6 +189,10 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     if resume and (saved.get("actions", "wheels"), saved.get("policy_type", policy_type)) != (actions, policy_type):
         raise ValueError(f"--resume: {checkpoint} was trained with --actions {saved.get('actions', 'wheels')} and "
                          f"--policy-type {saved.get('policy_type', policy_type)}; resume it with the same")
+    if resume and actions == "goal" and int(saved.get("candidates", 0)) != goal["candidates"]:
+        # a checkpoint without the key was trained before frontier choices existed: point goals
+        raise ValueError(f"--resume: {checkpoint} was trained with --goal-candidates {int(saved.get('candidates', 0))}"
+                         f"; resume it with the same")
     resumed_at = int(saved.get("env_steps", saved.get("num_timesteps", 0))) if resume else 0
     _prepare_logs(out, resumed_at if resume else None)
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
@@ -298,7 +304,8 @@ def _save_checkpoint(model, path: str, env_steps: int, meta: dict) -> None:
 
     state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict(),
              "num_timesteps": int(model.num_timesteps), "env_steps": int(env_steps),
-             "actions": meta["actions"], "policy_type": meta["policy_type"]}
+             "actions": meta["actions"], "policy_type": meta["policy_type"],
+             "candidates": int(meta.get("goal", {}).get("candidates", 0))}
     write_atomically(path, lambda fh: torch.save(state, fh))
 
 
@@ -486,6 +493,14 @@ def _read_csv(path: str) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+def saved_goal_settings(meta: dict) -> dict:
+    """The goal settings a saved model (its JSON ``meta``) was trained with: what it records,
+    and for what it does not the settings before each key existed (point goals, ``candidates``
+    0; the reached cell, ``target`` "point")."""
+    goal = meta.get("goal") if isinstance(meta.get("goal"), dict) else {}
+    return {**GOAL_SETTINGS, "target": "point", "candidates": 0, **goal}
+
+
 def _policy_space(space):
     """The observation space SB3's policy sees: image boxes channels-first (``VecTransposeImage``)."""
     from gymnasium import spaces
@@ -536,11 +551,10 @@ class PPOPolicy:
 
             if self.policy_keys is None:
                 raise ValueError(f"ppo:{path}: {meta_path} has goal actions but no policy_keys")
-            settings = meta.get("goal", GOAL_SETTINGS)
+            settings = saved_goal_settings(meta)
             try:
                 self.follower = GoalFollower(reach=settings["reach"], decision_steps=settings["decision_steps"],
-                                             target=settings.get("target", "point"),
-                                             candidates=settings.get("candidates", 0))
+                                             target=settings["target"], candidates=settings["candidates"])
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"ppo:{path}: {meta_path} has no valid goal settings ({exc!r})") from None
         keys = list(kwargs["observation_keys"])
@@ -550,7 +564,7 @@ class PPOPolicy:
             raise ValueError(f"ppo:{path}: this flat model was trained on the keys in the order {keys}, the "
                              f"environment flattens them as {sorted(keys)}; retrain it")
         if os.path.isfile(stem + ".pt") and not path.endswith(".zip"):
-            env = make_env(kwargs, self.actions, self.policy_keys, meta.get("goal") if self.actions == "goal" else None)
+            env = make_env(kwargs, self.actions, self.policy_keys, saved_goal_settings(meta) if self.follower else None)
             space, action_space = env.observation_space, env.action_space
             env.close()
             self.policy = _policy_class(policy_type if policy_type in POLICY_TYPES else "mlp")(
@@ -598,7 +612,7 @@ class PPOPolicy:
             return np.asarray(action, dtype=np.float32)
         from agents.goal_actions import policy_observation
 
-        self.follower.observe(observation)
+        self.follower.observe(observation, info)
         if self.follower.needs_goal:
             goal, _ = self.policy.predict(policy_observation(observation, self.policy_keys, self.follower),
                                           deterministic=True)

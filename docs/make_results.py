@@ -233,6 +233,8 @@ def _policies(folder):
     every = f" --eval-every {train['eval_every']}" if "eval_every" in train else ""
     target = train.get("goal", {}).get("target", "point")
     every += f" --goal-target {target}" if target != "point" else ""
+    every += f" --goal-candidates {train['goal']['candidates']}" if train.get("goal", {}).get("candidates") else ""
+    stopped = f" ({train['stopped']})" if "stopped" in train else ""
     selected = (f", saved {train['selected_after_seconds'] / 60:.0f} min into the run"
                 if "selected_after_seconds" in train else "")
     seeds = train.get("validation_seeds")
@@ -241,8 +243,8 @@ def _policies(folder):
     return [f"The shipped PPO baseline (`agents/models/ppo_exploration.pt`) was trained by `slam-gym train "
             f"--timesteps {train['timesteps']}{minutes} --envs {train['n_envs']} --seed {train['seed']}{every} --config {config} "
             f"--keys {','.join(train.get('policy_keys', train['env_kwargs']['observation_keys']))} "
-            f"--actions {train.get('actions', 'wheels')}` in {train['train_seconds'] / 60:.0f} min "
-            f"({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at environment step "
+            f"--actions {train.get('actions', 'wheels')}` for {train['train_seconds'] / 60:.0f} min{stopped}, "
+            f"{train['env_steps']} environment steps ({train['steps_per_second']:.0f} steps/s) on random buildings, and is the policy at environment step "
             f"{train['selected_at']}{selected}, the best on the validation seeds (`best_model.pt`{seeds}). It is evaluated beside the "
             "scripted policies on seeds no training episode used, and in the office, a building it never saw:", ""] + \
         table.rstrip("\n").splitlines() + \

@@ -114,6 +114,14 @@ def test_training_on_spawned_environments_from_the_command_line(tmp_path, action
     assert settings["actions"] == actions and settings["env_steps"] >= 256
     for key, value in goal.items():
         assert settings["goal"][key] == value
+    if goal.get("candidates") == 0:
+        # A goal model saved before frontier choices existed has no "candidates" key: point goals.
+        from agents.rl import PPOPolicy
+
+        del settings["goal"]["candidates"]
+        (tmp_path / "ppo_model.json").write_text(json.dumps(settings))
+        policy = PPOPolicy(str(tmp_path / "ppo_model.pt"))
+        assert policy.follower.candidates == 0 and policy.policy.action_space.shape == (2,)
     if goal.get("candidates"):
         from agents.evaluation import run_episode
         from agents.rl import PPOPolicy, rollout_coverage
@@ -295,6 +303,11 @@ def test_resuming_needs_the_action_mode_the_checkpoint_was_trained_with(tmp_path
         main(args + ["--resume", "--timesteps", "512"])
     assert main(args + ["--resume", "--timesteps", "512", "--actions", "wheels"]) == 0
     assert json.loads((out / "ppo_model.json").read_text())["env_steps"] == 512
+    goals = tmp_path / "goals"
+    args = _quick_training(goals, 64, 4)
+    assert main(args + ["--goal-candidates", "0"]) == 0  # point goals
+    with pytest.raises(SystemExit, match="--goal-candidates 0"):
+        main(args + ["--resume", "--timesteps", "128"])  # the recipe's frontier choices
 
 
 def test_unknown_or_bad_goal_settings_are_refused_before_training(tmp_path):
@@ -305,7 +318,11 @@ def test_unknown_or_bad_goal_settings_are_refused_before_training(tmp_path):
         rl.train(64, 0, str(tmp_path / "a"), n_envs=1, goal={"radius": 2.0})
     with pytest.raises(ValueError, match="target"):
         rl.train(64, 0, str(tmp_path / "b"), n_envs=1, goal={"target": "nearest"})
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(ValueError, match="applies to point goals"):  # frontier choices need no target
+        rl.train(64, 0, str(tmp_path / "c"), n_envs=1, goal={"target": "frontier", "candidates": 4})
+    with pytest.raises(ValueError, match="apply to goal actions"):
+        rl.train(64, 0, str(tmp_path / "d"), n_envs=1, actions="wheels", goal={"candidates": 4})
+    assert not any((tmp_path / name).exists() for name in "abcd")
 
 
 def test_config_values_parse_as_json_or_python_literals():

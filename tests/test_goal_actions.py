@@ -237,7 +237,7 @@ def test_a_frontier_choice_drives_to_the_chosen_cluster():
         ends.append(follower.map.cell(follower.path[-1]))
     near = lambda cell, door: abs(cell[0] - door[0]) <= 3 and abs(cell[1] - door[1]) <= 3  # noqa: E731
     assert near(ends[0], north) and near(ends[1], east) and ends[2] == ends[0] == ends[4] and ends[3] == ends[1]
-    for bad in (-1, 4, 1.5, np.nan, [0, 1], "one", None):
+    for bad in (-1, 4, 1.5, 1.0, True, np.nan, [0, 1], "one", None):
         with pytest.raises(ValueError, match="frontier choice"):
             follower.set_goal(bad)
     follower.map.grid[follower.map.grid == UNKNOWN] = FREE
@@ -246,6 +246,8 @@ def test_a_frontier_choice_drives_to_the_chosen_cluster():
     assert not follower.frontier_options() and follower.path and follower.path[-1][0] > 2.5
     with pytest.raises(ValueError, match="candidates"):
         GoalFollower(candidates=-1)
+    with pytest.raises(ValueError, match="applies to point goals"):
+        GoalFollower(candidates=4, target="frontier")
 
 
 def test_a_robot_inside_the_obstacle_margin_can_plan_its_way_out():
@@ -268,48 +270,50 @@ def test_a_robot_inside_the_obstacle_margin_can_plan_its_way_out():
 
 
 def test_a_bump_on_a_frontier_choice_marks_the_grid_and_an_unreached_goal_is_given_up():
-    """A bump (``info["collision"]``) after a forward command marks the cell ``BUMP_REACH`` ahead
-    occupied, after a reverse one the cell behind; a decision that ends short of its goal after
-    a bump gives the goal up, and cells near it are not offered again; a decision that leaves
-    the robot where it was starts the next one turning on the spot."""
+    """A bump (the step's ``info["collision"]``) after a forward command marks the cell
+    ``BUMP_REACH`` ahead occupied, after a reverse one the cell behind; a decision that ends short
+    of its goal after a bump gives the goal up (once), and cells near it are not offered again; a
+    decision that left the robot where it was makes the next one turn on the spot first, without
+    using the decision's steps."""
     from agents.goal_actions import BUMP_REACH, ESCAPE_STEPS, UNREACHABLE_RADIUS
 
     follower, north, east = _two_door_follower()
-    follower._pose = np.array([0.0, 0.0, np.pi / 2])  # facing the north doorway
-    follower._options = None
+    pose = np.array([0.1, 0.1, np.pi / 2])  # a cell's centre, facing the north doorway
+    seen = {"pose_estimate": pose, "ranges": np.full(32, 0.05)}  # rays ending in the robot's own cell
+    follower._pose = pose
     follower.set_goal(0)
     goal = follower.goal.copy()
     assert np.hypot(*(goal - follower.map.centres([north])[0])) < 0.7
-    start = follower.map.cell((0.0, 0.0))
-    ahead, behind = follower.map.cell((0.0, BUMP_REACH)), follower.map.cell((0.0, -BUMP_REACH))
-    if ahead == start:  # the robot's own cell is never marked: the next one along is
-        ahead = follower.map.cell((0.0, BUMP_REACH + follower.map.resolution))
+    ahead, behind = follower.map.cell((0.1, 0.1 + BUMP_REACH)), follower.map.cell((0.1, 0.1 - BUMP_REACH))
+    assert follower.map.cell(pose) not in (ahead, behind)
     assert follower.map.grid[ahead] == FREE and follower.map.grid[behind] == FREE
     assert follower.act({}).min() > 0  # driving on
-    assert follower.act({"collision": True}).max() < 0  # the bump marks ahead, then backs off
+    follower.observe(seen, {"collision": True})
     assert follower.map.grid[ahead] == OCCUPIED and follower.map.grid[behind] == FREE
-    follower.act({"collision": True})  # a bump while reversing marks the cell behind
+    assert follower.act({"collision": True}).max() < 0  # backing off
+    follower.observe(seen, {"collision": True})  # a bump while reversing marks the cell behind
     assert follower.map.grid[behind] == OCCUPIED
     follower.steps_left = 0  # the decision ends here, short of the doorway
-    follower._judge_decision()
+    follower.observe(seen, {})
     assert len(follower.unreachable) == 1 and np.array_equal(follower.unreachable[0], goal)
-    follower._options = None
     for cell, _, _ in follower.frontier_options():
         assert np.hypot(*(follower.map.centres([cell])[0] - goal)) >= UNREACHABLE_RADIUS
     # the robot did not move during that decision: the next one starts by turning on the spot
     follower.set_goal(0)
     turns = np.array([follower.act({}) for _ in range(ESCAPE_STEPS)])
     assert np.all(turns[:, 0] == -turns[:, 1]) and np.all(turns[:, 0] != 0)
-    assert not np.all(follower.act({}) == turns[0])
+    assert follower.steps_left == follower.decision_steps
+    assert not np.all(follower.act({}) == turns[0]) and follower.steps_left == follower.decision_steps - 1
 
 
 @pytest.mark.parametrize("seed", [104, 108])
 def test_always_the_nearest_frontier_choice_never_stalls_in_the_office(seed):
     """Choosing the nearest frontier cluster at every decision, with the filter's own estimate:
     on these two starts the robot meets an obstacle its ring reads past, which the bumps mark,
-    so it neither keeps driving into it nor stays there. No 200 steps pass without new floor
-    seen (unmarked, it stayed there for the last 500 steps, covering 0.17 to 0.19), and the
-    episode covers more than a quarter of the office (the frontier explorer: 0.37 to 0.40)."""
+    so it neither keeps driving into it nor stays there: no 200 steps pass without new floor
+    seen, and the episode covers more than a quarter of the office (the frontier explorer: 0.37
+    to 0.40). A follower that does not mark bumps stays there for the last 500 steps, covering
+    0.17 to 0.19."""
     keys = ("local_map", "odometry", "pose_uncertainty") + FOLLOWER_KEYS
     env = GoalActions(gym.make("ScoutSLAM-v0", layout="office", observation_keys=keys, max_episode_steps=1000),
                       candidates=4)
@@ -324,3 +328,13 @@ def test_always_the_nearest_frontier_choice_never_stalls_in_the_office(seed):
         if terminated or truncated:
             break
     assert info["coverage"] >= 0.27, info["coverage"]
+
+
+def test_a_path_out_of_the_margin_at_the_grid_edge():
+    """``passable_from`` a cell on the grid's border (or a corner) clips its neighbourhood to the grid."""
+    follower, _ = _room_follower("point")
+    grid = follower.map
+    n_rows, n_cols = grid.grid.shape
+    for start in ((n_rows - 1, n_cols // 2), (0, 0), (n_rows - 1, n_cols - 1), (n_rows // 2, 0)):
+        passable = grid.passable_from(start)
+        assert passable.shape == grid.grid.shape and passable[start]
