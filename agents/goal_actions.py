@@ -20,7 +20,10 @@ of a wheel command every step, and walls and doorways are the planner's job.
   makes (Niroui et al., RA-L 2019). The follower drives that path; its observation
   ``frontier_candidates`` (``CANDIDATE_FEATURES`` per slot) describes each cluster to the policy.
   Always choosing 0 is the nearest-frontier explorer (Yamauchi 1997); an index past the clusters
-  found takes the nearest, and with none found the goal is ``reach`` straight ahead.
+  found takes the nearest, and with none found the goal is ``reach`` straight ahead. What the
+  ring misses the bumper tells: a bump marks the grid, a goal not reached after one (or without
+  progress) is given up for the episode, and a decision that left the robot where it was makes
+  the next one start by turning on the spot.
 - ``GoalActions``: a Gymnasium wrapper whose action is the goal. One wrapper step runs the
   follower until the decision ends (its steps are used up, the path is done, or the episode
   ends); the reward is the sum of the steps' rewards, ``info`` is the last step's, with
