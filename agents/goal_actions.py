@@ -155,8 +155,8 @@ class GoalFollower:
         position = self._pose[:2]
         if np.hypot(*(self.goal - position)) <= ARRIVED:
             return
-        left = self._path_cells(self.goal)
-        progress = (length - left) * self.map.resolution if left is not None else -np.inf
+        path = self._path_to_cell(self.map.cell(self.goal))
+        progress = (length - (len(path) - 1)) * self.map.resolution if path is not None else -np.inf
         if (bumped or progress < MIN_PROGRESS) and not any(
                 np.hypot(*(self.goal - p)) < UNREACHABLE_RADIUS for p in self.unreachable):
             self.unreachable.append(self.goal.copy())
@@ -165,12 +165,6 @@ class GoalFollower:
             # way, as the frontier explorer's random-walk fallback does.
             self._stuck += 1
             self._escape = ESCAPE_STEPS
-
-    def _path_cells(self, point) -> int | None:
-        """Length (cells) of the shortest path from the last pose to ``point`` over
-        ``passable_from``; None when there is none."""
-        path = self._path_to_cell(self.map.cell(point))
-        return None if path is None else len(path) - 1
 
     def _path_to_cell(self, target: tuple[int, int]) -> list | None:
         """The cells of a shortest path from the last pose to ``target`` over ``passable_from``
