@@ -156,6 +156,29 @@ def test_drop_ambiguous_nulls_only_the_pairing_a_close_twin_explains_as_well(off
     np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, res.assoc, 4.0), res.assoc)
 
 
+@pytest.mark.parametrize("offset,dropped", [(0.01, True), (0.08, False)])
+def test_drop_ambiguous_nulls_a_pairing_a_detection_beside_it_explains_as_well(offset, dropped):
+    """The row of features seen once, plus a spurious detection ``offset`` metres beside
+    observation 3: both are individually compatible with feature 3 only, and JCBB takes the closer.
+    At 1 cm the other one costs the hypothesis under 4 in joint chi-square, so that pairing is
+    dropped (neither detection is trusted); at 8 cm it costs more and stays. The other pairings
+    always stay."""
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+    ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+    zhat, S_pred = build_problem(ekf)
+    z = observe_from(np.array([0.0, 0.02, 0.0]), np.stack([np.full(7, 2.0), ys], axis=1))
+    spurious = observe_from(np.array([0.0, 0.02, 0.0]), np.array([[2.0, ys[3] + offset]]))
+    z = np.vstack([z, spurious])
+    _, ok = individual_test(z, zhat, S_pred, R_env, 0.99)
+    assert ok[3, 3] and ok[7, 3] and ok.sum() == 8  # only feature 3 has two candidates
+    res = jcbb(z, zhat, S_pred, R_env, ok, 0.95)
+    assert res.n_pairs == 7 and set(res.assoc[[3, 7]].tolist()) == {3, -1}
+    expected = res.assoc.copy()
+    if dropped:
+        expected[expected == 3] = -1
+    np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, res.assoc, 4.0), expected)
+
+
 def random_instance(rng, m, c):
     n = c
     ekf = FeatureEKF([0.0, 0.0, rng.uniform(-np.pi, np.pi)])

@@ -168,14 +168,17 @@ def chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> 
 
 
 def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=None) -> np.ndarray:
-    """Null the pairings of a jointly compatible hypothesis that another feature explains about as well.
+    """Null the pairings of a jointly compatible hypothesis that another feature, or another
+    observation, explains about as well.
 
     JCBB resolves the ambiguity that a shared pose error creates (every pairing shifts together), but
     not that of two features a few centimetres apart, such as the corners on either side of a door
     jamb. Whichever of the twins it picks, the hypothesis stays jointly compatible, and a wrong pick
-    pulls the map by the twins' separation.
+    pulls the map by the twins' separation. Nor that of two observations a few centimetres apart, a
+    landmark and a spurious detection beside it, of which JCBB keeps the closer to the prediction.
     For each pairing (i, j) and each other allowed feature j' of observation i that the hypothesis
-    does not use, the hypothesis with (i, j') is scored. The pairing is dropped (the observation gets
+    does not use, the hypothesis with (i, j') is scored; and each with (i', j) in place of (i, j),
+    for each unpaired observation i' allowed feature j. The pairing is dropped (the observation gets
     the null pairing) when some swap's joint distance comes within ``margin`` of the hypothesis' own.
     ``scores``: optional {tuple(assoc): joint distance} of hypotheses already scored (from
     ``jcbb_few_nulls``); the others are computed.
@@ -184,7 +187,8 @@ def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=
     assoc = np.asarray(assoc, dtype=np.intp).copy()
     compatible = np.asarray(compatible, bool)
     paired = np.flatnonzero(assoc >= 0)
-    if len(paired) == 0 or compatible[paired].sum(axis=1).max() < 2:
+    if len(paired) == 0 or (compatible[paired].sum(axis=1).max() < 2
+                            and compatible[:, assoc[paired]].sum(axis=0).max() < 2):
         return assoc
     scores = {} if scores is None else scores
 
@@ -205,6 +209,14 @@ def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=
             if score(trial) - best < margin:
                 ambiguous.append(i)
                 break
+        else:
+            # another observation, unpaired, that the feature explains about as well
+            for k in np.flatnonzero(compatible[:, assoc[i]] & (assoc < 0)).tolist():
+                trial = assoc.copy()
+                trial[k], trial[i] = assoc[i], -1
+                if score(trial) - best < margin:
+                    ambiguous.append(i)
+                    break
     assoc[ambiguous] = -1
     return assoc
 

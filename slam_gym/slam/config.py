@@ -77,9 +77,10 @@ class GateConfig:
         individual gate of every mapped feature; between the two gates it is ambiguous, which
         keeps the tail of the individual gate from duplicating features: it is kept as a
         candidate (``CandidateConfig``) if no individual gate holds it, else dropped.
-    ambiguity_margin : a JCBB pairing that another mapped feature explains within this joint
-        chi-square distance is left out (``association.drop_ambiguous``: twin corners of a door
-        jamb); None keeps every pairing.
+    ambiguity_margin : a JCBB pairing that another mapped feature, or another unpaired
+        observation, explains within this joint chi-square distance is left out
+        (``association.drop_ambiguous``: twin corners of a door jamb, a spurious detection beside a
+        landmark); None keeps every pairing.
     max_nodes : JCBB search nodes per scan; bounds the worst case, the result is then the best
         hypothesis found.
     chance_limit : a scan's pairings are refused (all of them left unpaired) when the sensor's
@@ -92,6 +93,12 @@ class GateConfig:
         left out, both of which count more chance fits than there are. A refused scan is no
         evidence of a kidnap (it says nothing of which features it saw). Known ids
         (``association="known"``) are never refused. None: never refused.
+    new_detection_odds : the chance test weighs each observation by whether the previous scan
+        saw it where the odometry puts it (``persistence``): a detection seen then is clutter only
+        if a spurious one fell into that small gate, one not seen then is taken as this many
+        times likelier clutter than the sensor's density says (of a landmark's detections, about
+        one in this many follows a scan that missed it: it entered the view, or was not
+        detected). None: every observation gets the sensor's density.
     """
 
     individual_confidence: float = 0.99
@@ -100,6 +107,7 @@ class GateConfig:
     ambiguity_margin: float | None = 4.0
     max_nodes: int = 5_000
     chance_limit: float | None = 0.02
+    new_detection_odds: float | None = 10.0
 
     def __post_init__(self) -> None:
         for name in ("individual_confidence", "joint_confidence", "new_feature_confidence"):
@@ -109,6 +117,8 @@ class GateConfig:
         integer("gates.max_nodes", self.max_nodes, 1)
         if self.chance_limit is not None:
             number("gates.chance_limit", self.chance_limit, 0.0, low_open=True)
+        if self.new_detection_odds is not None:
+            number("gates.new_detection_odds", self.new_detection_odds, 1.0)
 
 
 @dataclass(frozen=True)
@@ -266,7 +276,9 @@ class KidnapConfig:
     alpha : binomial tail probability of so few re-detections that makes a scan suspicious.
     recovery_sigma : a suspicious scan is associated once more with this step's motion noise
         scaled to this many SD, so that one encoder reading several SD off is not taken for a
-        kidnap; None: no second look.
+        kidnap; so is a scan that is not suspicious but missed at least half of the features
+        followed from the last scan with an observation beside one of them (a thin scan through a
+        narrow camera), kept if it re-finds more of them; None: no second look.
     localised_pairings : a scan that pairs at least this many observations at the filter's own
         covariance (jointly compatible with JCBB; individually gated with "nn" and "known"), and
         whose other observations are all beyond the new-feature gate of every mapped feature, is

@@ -28,6 +28,9 @@ Choices the papers leave open, written down here:
   expected number of spurious detections in their joint gate above ``GateConfig.chance_limit``)
   is left unpaired. With a wide pose uncertainty and a narrow, cluttered scan, JCBB's joint test
   has nothing to hold a lone pairing against, and the update would set the heading from noise.
+  Each observation counts by what the previous scan saw (``persistence.py``,
+  ``GateConfig.new_detection_odds``): one seen there, where the odometry puts it, is rarely
+  clutter; one not seen there is clutter more often than the sensor's clutter rate says.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
   one point (``duplicates.py``, ``MergeConfig``); one scan pairing both proves them two.
@@ -63,11 +66,16 @@ Choices the papers leave open, written down here:
   step's process noise widened to ``KidnapConfig.recovery_sigma`` SD (``_second_look``). A turn
   reading 4 SD off (for Gaussian noise, one step in 16,000) fails every individual gate; without the
   second look the filter would declare itself lost and hold every scan back until a proof found it
-  where it already was. A real kidnap moves the robot far beyond such a widened gate.
+  where it already was. A real kidnap moves the robot far beyond such a widened gate. A scan too
+  thin to be judged for a kidnap gets the second look when it missed at least half of the
+  features it followed from the last scan and an observation fell beside one of them
+  (``_missed_second_look``): through a narrow camera the one or two features in view leave their
+  gates together, and would be mapped again from the drifting pose.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -83,7 +91,7 @@ from .feature_table import FeatureTable
 from .geometry import range_bearing
 from .kidnap import KidnapDetector
 from .noise_adaptation import SensorNoiseScale
-from . import kidnap_evidence, map_maintenance
+from . import kidnap_evidence, map_maintenance, persistence
 from .relocation_session import RelocationSession
 from .report import StepReport
 from .scan_association import ScanAssociation, associate_scan, features_in_view
@@ -141,6 +149,8 @@ class FeatureSLAM:
         self._suspect_since = None  # ``KidnapDetector.born_before`` when the robot was last lost
         self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         self._contacts = _NO_CONTACT  # the bumper's contact directions at the end of the last step
+        self._previous_scan = None  # (z, R) of the last step's scan (``persistence``)
+        self._clutter_shares = None
         self._scan_size = 0.0  # running mean of the detections per scan (``CandidateConfig.clutter_share``)
         self.t = 0
         self.lost = False
@@ -192,11 +202,13 @@ class FeatureSLAM:
                 Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
         self._contacts = contacts if contacts is not None else _NO_CONTACT
         if self.slip is not None:
+            Q = self.slip.inflate(u, Q)
             prior = self.ekf.x[:3].copy()
-            noise = self.ekf.predict(u, self.slip.inflate(u, Q))
+            noise = self.ekf.predict(u, Q)
             self._motion = (prior, self.ekf.x[:3].copy())
         else:
             noise = self.ekf.predict(u, Q)
+        self._clutter_shares = self._persistence(u, Q, z, R)
         m = len(z)
         if self.lost:
             return self._try_relocate(z, attrs, R, known_ids)
@@ -232,6 +244,14 @@ class FeatureSLAM:
                 if second is not None:
                     scan, n_exp, n_hit = second
                     suspicious = False
+            elif not suspicious and c.kidnap.recovery_sigma is not None and scan.between_gates is not None \
+                    and scan.between_gates.any():
+                # An observation beside a feature it could not pair: with the features followed
+                # from the last scan missed, the turn reading may be off by more than the gate.
+                second = self._missed_second_look(scan, z, attrs, R, known_ids, noise)
+                if second is not None:
+                    scan = second
+                    _, n_exp, n_hit = self._evidence(scan, m)
             if not suspicious and not exempt:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious, self.t):
@@ -249,7 +269,19 @@ class FeatureSLAM:
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:
         c = self.config
         return associate_scan(self.ekf, self.table.bars, z, attrs, R, c.association, c.gates, self.sensor,
-                              known_ids, self.table.true_ids)
+                              known_ids, self.table.true_ids, self._clutter_shares)
+
+    def _persistence(self, u, Q, z, R):
+        """This scan's ``clutter_shares`` for association (``persistence``), and the scan kept as
+        the next one's previous scan."""
+        # copies: the caller may reuse its arrays for the next scan
+        previous, self._previous_scan = self._previous_scan, (np.array(z), np.array(R))
+        odds = self.config.gates.new_detection_odds
+        if odds is None or previous is None or not len(z):
+            return None
+        gate, area = self._pair_gate, self.sensor.max_range * self.sensor.fov
+        # a partial, not a closure: the environment (and so the filter) is copied by pickling
+        return functools.partial(persistence.log_clutter_shares, u, Q, previous[0], previous[1], z, R, gate, area, odds)
 
     def _evidence(self, scan: ScanAssociation, m: int) -> tuple[bool, int, int]:
         """The kidnap detector's verdict on a scan of m observations, with the features expected
@@ -268,19 +300,60 @@ class FeatureSLAM:
 
     def _second_look(self, z, attrs, R, known_ids, noise):
         """Associate a suspicious scan again with this step's process noise ``noise`` (3x3) widened to
-        ``recovery_sigma`` standard deviations (added to the pose covariance, as a larger prediction
-        noise would be). Returns (association, n_expected, n_hit) and keeps the widened covariance
-        if that scan is not suspicious; else restores the covariance and returns None."""
+        ``recovery_sigma`` standard deviations. Returns (association, n_expected, n_hit) and keeps
+        the widened covariance if that scan is not suspicious; else restores the covariance and
+        returns None."""
+        verdict = []
+
+        def trusted(scan):
+            verdict[:] = self._evidence(scan, len(z))
+            return not verdict[0]
+
+        second = self._widened_association(z, attrs, R, known_ids, noise, trusted)
+        return None if second is None else (second, verdict[1], verdict[2])
+
+    def _missed_second_look(self, scan: ScanAssociation, z, attrs, R, known_ids, noise):
+        """The second look (``_second_look``) at a scan that is not suspicious, when it missed at
+        least half of the features followed from the last scan
+        (``kidnap_evidence.followed_features``) and an observation fell between the gates of one
+        of those missed: kept (widened covariance and all) if it re-finds more of the followed
+        features, else None. A turn reading a few SD
+        off moves a feature seen one step ago just outside its individual gate; through a narrow
+        camera the one or two features in view are then lost together, and the filter would map
+        them again from the drifting pose."""
+        followed = self._followed(scan)
+        missed = followed.copy()
+        missed[scan.assoc[scan.assoc >= 0]] = False
+        hit = int(followed.sum() - missed.sum())
+        # One feature in the tail of its gate among many re-found is no sign of a bad turn reading.
+        if 2 * hit > int(followed.sum()) or not scan.near[scan.between_gates][:, missed].any():
+            return None
+        return self._widened_association(
+            z, attrs, R, known_ids, noise,
+            lambda second: not second.refused and int(followed[second.assoc[second.assoc >= 0]].sum()) > hit)
+
+    def _followed(self, scan: ScanAssociation) -> np.ndarray:
+        """(n,) bool: the features followed from the last scan (``kidnap_evidence``)."""
+        c = self.config.kidnap
+        zhat = scan.predicted[0]
+        expected = kidnap_evidence.expected_features(self.ekf, self.table, self.sensor, zhat, self.t, c.recent_scans,
+                                                     None)
+        return kidnap_evidence.followed_features(self.table, self.sensor, zhat, self.t, expected, None)
+
+    def _widened_association(self, z, attrs, R, known_ids, noise, accept) -> ScanAssociation | None:
+        """Associate the scan again with this step's process noise ``noise`` (3x3) widened to
+        ``recovery_sigma`` standard deviations (added to the pose covariance, as a larger
+        prediction noise would be). Returns the association and keeps the widened covariance if
+        ``accept(association)``; else restores the covariance and returns None."""
         ekf = self.ekf
         kept = ekf.P[:3, :3].copy()
         # Symmetrised here, off the per-step path: G Q G^T is symmetric only to rounding.
         ekf.P[:3, :3] += (self.config.kidnap.recovery_sigma ** 2 - 1.0) * 0.5 * (noise + noise.T)
         scan = self._associate(z, attrs, R, known_ids)
-        suspicious, n_exp, n_hit = self._evidence(scan, len(z))
-        if suspicious:
+        if not accept(scan):
             ekf.P[:3, :3] = kept
             return None
-        return scan, n_exp, n_hit
+        return scan
 
     # ------------------------------------------------------------------ relocation
     def _try_relocate(self, z, attrs, R, known_ids) -> StepReport:

@@ -44,13 +44,17 @@ class ScanAssociation(NamedTuple):
 
 
 def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str, gates: GateConfig,
-                   sensor: SensorModel, known_ids=None, true_ids=None) -> ScanAssociation:
+                   sensor: SensorModel, known_ids=None, true_ids=None, clutter_shares=None) -> ScanAssociation:
     """Pair observations ``z`` (m, 2) [range, bearing] with bars ``attrs`` (m, 2) and noise ``R``
     ((2, 2) or (m, 2, 2)) against the map.
 
     ``association``: "jcbb", "nn" or "known" (then ``known_ids`` (m,) are the observations' true ids
     and ``true_ids`` (n,) the features'; even true ids are gated, since after a kidnap they would
     drive the filter with huge innovations).
+
+    ``clutter_shares``: optional callable, observation indices (k,) -> (k,) log of the multiple
+    of the sensor's clutter density that could fit each (``persistence.log_clutter_shares``),
+    asked only of a hypothesis in a gate wide enough for it to matter.
     """
     m = len(z)
     pred = ekf.predict_observations()  # linearised at first estimates if the EKF uses them
@@ -102,7 +106,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
             except np.linalg.LinAlgError:
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
-                if _by_chance(prepared.log_det_S, len(rows), gates, sensor):
+                if _by_chance(prepared.log_det_S, rows, gates, sensor, clutter_shares):
                     return ScanAssociation(assoc, may_be_new, pred, None, between, near, refused=True)
                 assoc[rows] = feats
                 return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
@@ -120,7 +124,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
             scores = None
         else:
             chosen, scores = few[0].assoc, few[1]
-        if gates.ambiguity_margin is not None and n_allowed.max() > 1:
+        if gates.ambiguity_margin is not None and (n_allowed.max() > 1 or sub.sum(axis=0).max() > 1):
             chosen = drop_ambiguous(zo, zhat[cand], S_pred, Ro, so, chosen, gates.ambiguity_margin, scores)
         a = np.full(len(rows), -1, dtype=np.intp)
         a[order] = chosen
@@ -132,7 +136,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         S = ekf.predicted_covariance(feats, Hr[feats], Hf[feats])
         S += sensor_noise.block_diagonal(sensor_noise.rows(R, obs), len(obs))
         sign, log_det = np.linalg.slogdet(S)
-        if sign <= 0 or _by_chance(float(log_det), len(obs), gates, sensor):
+        if sign <= 0 or _by_chance(float(log_det), obs, gates, sensor, clutter_shares):
             return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near, refused=True)
     return ScanAssociation(assoc, may_be_new, pred, None, between, near,
                            *_pairing_statistics(assoc, d2, det, det_r))
@@ -143,13 +147,21 @@ def _weighs_chance(gates: GateConfig, sensor: SensorModel) -> bool:
     return gates.chance_limit is not None and sensor.clutter_rate > 0.0
 
 
-def _by_chance(log_det_S: float, k: int, gates: GateConfig, sensor: SensorModel) -> bool:
-    """Whether spurious detections would fit a hypothesis of k pairings with innovation
-    covariance S about as well (``association.chance_fits`` above ``GateConfig.chance_limit``)."""
+def _by_chance(log_det_S: float, obs, gates: GateConfig, sensor: SensorModel, clutter_shares=None) -> bool:
+    """Whether spurious detections would fit a hypothesis pairing observations ``obs`` (k,) with
+    innovation covariance S about as well (``association.chance_fits`` above
+    ``GateConfig.chance_limit``): at the sensor's clutter density, or (``clutter_shares`` given)
+    at each observation's multiple of it."""
     if not _weighs_chance(gates, sensor):
         return False
     density = sensor.clutter_rate / (sensor.max_range * sensor.fov)
-    return log_chance_fits(log_det_S, k, density, gates.joint_confidence) > math.log(gates.chance_limit)
+    limit = math.log(gates.chance_limit)
+    log_fits = log_chance_fits(log_det_S, len(obs), density, gates.joint_confidence)
+    if clutter_shares is None:
+        return log_fits > limit
+    if log_fits + len(obs) * math.log(gates.new_detection_odds) <= limit:
+        return False  # chance would not fit it even were none of them seen in the last scan
+    return log_fits + float(np.sum(clutter_shares(obs))) > limit
 
 
 def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:
