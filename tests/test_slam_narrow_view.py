@@ -3,6 +3,7 @@ the second look at a thin scan that lost the features it followed."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ from slam_gym.slam.association import chance_fits, chi2_threshold
 from slam_gym.slam.bars import BarMap
 from slam_gym.slam.config import GateConfig
 from slam_gym.slam.ekf import FeatureEKF
-from slam_gym.slam.persistence import log_clutter_shares
+from slam_gym.slam.persistence import log_clutter_shares, persistent_gates
 from slam_gym.slam.scan_association import associate_scan
 
 R_SIM = np.diag([0.02**2, np.radians(1.0) ** 2])  # the simulated feature sensor's noise
@@ -23,34 +24,50 @@ GATE = float(chi2_threshold(0.99, 2))
 
 def test_a_detection_where_the_odometry_puts_the_last_one_is_persistent():
     """The previous scan saw a point at 2 m, 0.3 rad; the robot then turned 0.1 rad left. The same
-    point now reads 2 m, 0.2 rad: persistent, its share the gate's area over the sensor's. A
-    detection a metre off, or one with no previous scan, gets the odds of a new detection."""
+    point now reads 2 m, 0.2 rad: persistent, within the gate of area pi gamma sqrt(det S). A
+    detection a metre off is not, nor is any with no previous scan."""
     u, Q = np.array([0.0, 0.0, 0.1]), np.diag([1e-6, 1e-6, 0.02**2])
     z_prev = np.array([[2.0, 0.3]])
     z = np.array([[2.0, 0.2], [1.0, 0.2]])
-    area = 3.0 * FOV
-    shares = log_clutter_shares(u, Q, z_prev, R_SIM, z, R_SIM, GATE, area, 10.0, np.arange(2))
-    assert shares[1] == pytest.approx(math.log(10.0))
+    persistent, log_area = persistent_gates(u, Q, z_prev, R_SIM, z, R_SIM, GATE, np.arange(2))
+    assert persistent.tolist() == [True, False] and log_area[1] == -math.inf
     # S: the previous reading's noise, the turn's (bearing only) and this reading's
     S = 2 * R_SIM + np.diag([0.0, 0.02**2])
-    expected = math.pi * GATE * math.sqrt(np.linalg.det(S)) / area
-    assert shares[0] == pytest.approx(math.log(expected), rel=1e-3)
-    none = log_clutter_shares(u, Q, np.zeros((0, 2)), R_SIM, z, R_SIM, GATE, area, 10.0, np.arange(2))
-    assert none == pytest.approx(np.full(2, math.log(10.0)))
+    assert log_area[0] == pytest.approx(math.log(math.pi * GATE * math.sqrt(np.linalg.det(S))), rel=1e-3)
+    none, _ = persistent_gates(u, Q, np.zeros((0, 2)), R_SIM, z, R_SIM, GATE, np.arange(2))
+    assert not none.any()
+    # the share of a pairing: that gate's area over the pairing's, at most 1; odds for the other
+    shares = log_clutter_shares(u, Q, z_prev, R_SIM, z, R_SIM, GATE, 10.0, np.arange(2), [log_area[0] + 2.0, 0.0])
+    assert shares == pytest.approx([-2.0, math.log(10.0)])
+    assert log_clutter_shares(u, Q, z_prev, R_SIM, z, R_SIM, GATE, 10.0, [0], [log_area[0] - 1.0]) == [0.0]
 
 
-def test_the_share_is_the_chance_that_a_uniform_detection_lands_in_a_persistent_gate():
-    """Monte Carlo over detections uniform in range and bearing (the sensor's clutter): the share of
-    them found persistent is the share ``log_clutter_shares`` gives one found so."""
+def test_the_persistence_gate_is_the_spread_of_the_moved_reading():
+    """A translating, turning step with a noisy previous reading, each observation with its own
+    noise (m, 2, 2): sampled increments and readings, moved into the new frame, fall inside the
+    gate at its confidence (the Jacobians of the move are right), and the gate's area is the
+    share of uniform detections that land in it."""
     rng = np.random.default_rng(3)
-    u, Q = np.array([0.05, 0.0, 0.02]), np.diag([1e-4, 1e-4, 0.03**2])
-    z_prev = np.array([[1.0, 0.1], [2.5, -0.3]])
+    u, Q = np.array([0.3, 0.05, 0.2]), np.diag([0.03**2, 0.02**2, 0.05**2])
+    z_prev = np.array([[1.5, 0.4]])
+    R_each = np.stack([np.diag([0.04**2, 0.03**2]), np.diag([0.01**2, 0.01**2])])
     n = 200_000
-    pts = np.stack([rng.uniform(0.0, 3.0, n), rng.uniform(-FOV / 2, FOV / 2, n)], axis=1)
-    area = 3.0 * FOV
-    shares = log_clutter_shares(u, Q, z_prev, R_SIM, pts, R_SIM, GATE, area, 10.0, np.arange(n))
-    persistent = shares < math.log(10.0)
-    assert persistent.mean() == pytest.approx(float(np.exp(shares[persistent][0])), rel=0.03)
+    us = rng.multivariate_normal(u, Q, n)
+    zp = z_prev + rng.multivariate_normal(np.zeros(2), R_each[0], n)
+    q = np.stack([zp[:, 0] * np.cos(zp[:, 1]), zp[:, 0] * np.sin(zp[:, 1])], axis=1) - us[:, :2]
+    c, s = np.cos(us[:, 2]), np.sin(us[:, 2])
+    local = np.stack([c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1]], axis=1)
+    z = np.stack([np.hypot(local[:, 0], local[:, 1]), np.arctan2(local[:, 1], local[:, 0])], axis=1)
+    z += rng.multivariate_normal(np.zeros(2), R_each[1], n)  # this scan's reading, its own noise
+    R_now = np.broadcast_to(R_each[1], (n, 2, 2))
+    persistent, log_area = persistent_gates(u, Q, z_prev, R_each[:1], z, R_now, GATE, np.arange(n))
+    assert persistent.mean() == pytest.approx(0.99, abs=0.003)
+    # uniform detections over a box around the gate: the share inside is its area over the box's
+    box = np.array([[0.8, 1.6], [0.0, 0.8]])
+    pts = np.stack([rng.uniform(*box[0], n), rng.uniform(*box[1], n)], axis=1)
+    inside, _ = persistent_gates(u, Q, z_prev, R_each[:1], pts, R_now, GATE, np.arange(n))
+    area = math.exp(log_area[persistent][0])
+    assert inside.mean() * np.prod(box[:, 1] - box[:, 0]) == pytest.approx(area, rel=0.03)
 
 
 def _one_feature_map(heading_sd: float) -> FeatureEKF:
@@ -77,11 +94,14 @@ def test_a_pairing_in_a_middling_gate_needs_a_detection_seen_one_scan_earlier(pr
     fits = chance_fits(np.linalg.slogdet(S)[1], 1, 1.0 / (3.0 * FOV), 0.95)
     assert 0.002 < fits < 0.02
     z_prev = {"seen there": z, "seen elsewhere": np.array([[1.0, -0.4]]), "empty": np.zeros((0, 2))}.get(previous)
-    shares = None if z_prev is None else (
-        lambda obs: log_clutter_shares(np.zeros(3), np.diag([1e-6, 1e-6, 1e-4]), z_prev, R_SIM, z, R_SIM, GATE,
-                                       3.0 * FOV, 10.0, obs))
+    shares = None if z_prev is None else functools.partial(
+        log_clutter_shares, np.zeros(3), np.diag([1e-6, 1e-6, 1e-4]), z_prev, R_SIM, z, R_SIM, GATE, 10.0)
     scan = associate_scan(ekf, bars, z, np.zeros((1, 2)), R_SIM, "jcbb", GateConfig(), sensor, clutter_shares=shares)
     assert scan.assoc[0] == (0 if paired else -1) and scan.refused == (not paired)
+    # odds switched off: every observation gets the sensor's density
+    off = associate_scan(ekf, bars, z, np.zeros((1, 2)), R_SIM, "jcbb", GateConfig(new_detection_odds=None), sensor,
+                         clutter_shares=shares)
+    assert off.assoc[0] == 0
 
 
 def test_gates_new_detection_odds_is_validated():

@@ -276,9 +276,10 @@ class KidnapConfig:
     alpha : binomial tail probability of so few re-detections that makes a scan suspicious.
     recovery_sigma : a suspicious scan is associated once more with this step's motion noise
         scaled to this many SD, so that one encoder reading several SD off is not taken for a
-        kidnap; so is a scan that is not suspicious but missed at least half of the features
-        followed from the last scan with an observation beside one of them (a thin scan through a
-        narrow camera), kept if it re-finds more of them; None: no second look.
+        kidnap; so is a scan that is not suspicious but missed at least half of the features it
+        followed (``kidnap_evidence.followed_features``) with an observation beside one of them
+        (a thin scan through a narrow camera), kept if it re-finds more of them. Both need
+        ``relocation.enabled``. None: no second look.
     localised_pairings : a scan that pairs at least this many observations at the filter's own
         covariance (jointly compatible with JCBB; individually gated with "nn" and "known"), and
         whose other observations are all beyond the new-feature gate of every mapped feature, is

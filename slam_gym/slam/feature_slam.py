@@ -66,11 +66,12 @@ Choices the papers leave open, written down here:
   step's process noise widened to ``KidnapConfig.recovery_sigma`` SD (``_second_look``). A turn
   reading 4 SD off (for Gaussian noise, one step in 16,000) fails every individual gate; without the
   second look the filter would declare itself lost and hold every scan back until a proof found it
-  where it already was. A real kidnap moves the robot far beyond such a widened gate. A scan too
-  thin to be judged for a kidnap gets the second look when it missed at least half of the
-  features it followed from the last scan and an observation fell beside one of them
+  where it already was. A real kidnap moves the robot far beyond such a widened gate. A scan that
+  is not suspicious (with relocation enabled) gets the second look too when it missed at least
+  half of the features it followed and an observation fell beside one of them
   (``_missed_second_look``): through a narrow camera the one or two features in view leave their
-  gates together, and would be mapped again from the drifting pose.
+  gates together, too few to be judged for a kidnap, and would be mapped again from the drifting
+  pose.
 """
 
 from __future__ import annotations
@@ -251,7 +252,9 @@ class FeatureSLAM:
                 second = self._missed_second_look(scan, z, attrs, R, known_ids, noise)
                 if second is not None:
                     scan = second
-                    _, n_exp, n_hit = self._evidence(scan, m)
+                    by_share, n_exp, n_hit = self._evidence(scan, m)
+                    exempt = by_share and self._localised(scan)
+                    suspicious = by_share and not exempt
             if not suspicious and not exempt:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious, self.t):
@@ -273,15 +276,21 @@ class FeatureSLAM:
 
     def _persistence(self, u, Q, z, R):
         """This scan's ``clutter_shares`` for association (``persistence``), and the scan kept as
-        the next one's previous scan."""
+        the next one's previous scan; None when the chance test does not weigh them."""
+        c = self.config
+        if (c.gates.new_detection_odds is None or c.gates.chance_limit is None or self.sensor.clutter_rate <= 0.0
+                or c.association == "known"):
+            return None
         # copies: the caller may reuse its arrays for the next scan
         previous, self._previous_scan = self._previous_scan, (np.array(z), np.array(R))
-        odds = self.config.gates.new_detection_odds
-        if odds is None or previous is None or not len(z):
+        if previous is None or not len(z):
             return None
-        gate, area = self._pair_gate, self.sensor.max_range * self.sensor.fov
+        return self._shares_with(u, Q, previous, z, R)
+
+    def _shares_with(self, u, Q, previous, z, R):
         # a partial, not a closure: the environment (and so the filter) is copied by pickling
-        return functools.partial(persistence.log_clutter_shares, u, Q, previous[0], previous[1], z, R, gate, area, odds)
+        return functools.partial(persistence.log_clutter_shares, u, Q, previous[0], previous[1], z, R, self._pair_gate,
+                                 self.config.gates.new_detection_odds)
 
     def _evidence(self, scan: ScanAssociation, m: int) -> tuple[bool, int, int]:
         """The kidnap detector's verdict on a scan of m observations, with the features expected
@@ -314,31 +323,37 @@ class FeatureSLAM:
 
     def _missed_second_look(self, scan: ScanAssociation, z, attrs, R, known_ids, noise):
         """The second look (``_second_look``) at a scan that is not suspicious, when it missed at
-        least half of the features followed from the last scan
-        (``kidnap_evidence.followed_features``) and an observation fell between the gates of one
-        of those missed: kept (widened covariance and all) if it re-finds more of the followed
-        features, else None. A turn reading a few SD
-        off moves a feature seen one step ago just outside its individual gate; through a narrow
-        camera the one or two features in view are then lost together, and the filter would map
-        them again from the drifting pose."""
+        least half of the features followed (``kidnap_evidence.followed_features``: paired in the
+        last scan and still in view, or expected) and an observation fell between the gates of
+        one of those missed: kept (widened covariance and all) if it re-finds more of the
+        followed features, else None. A turn reading a few SD off moves a feature seen one step
+        ago just outside its individual gate; through a narrow camera the one or two features in
+        view are then lost together, and the filter would map them again from the drifting
+        pose."""
+        unpaired = np.ones(self.n_features, bool)
+        unpaired[scan.assoc[scan.assoc >= 0]] = False
+        beside = scan.near[scan.between_gates][:, unpaired].any(axis=0)
+        if not beside.any():
+            return None
         followed = self._followed(scan)
-        missed = followed.copy()
-        missed[scan.assoc[scan.assoc >= 0]] = False
-        hit = int(followed.sum() - missed.sum())
+        missed = np.zeros(self.n_features, bool)
+        missed[np.flatnonzero(unpaired)[beside]] = True
+        missed &= followed
+        hit = int((followed & ~unpaired).sum())
         # One feature in the tail of its gate among many re-found is no sign of a bad turn reading.
-        if 2 * hit > int(followed.sum()) or not scan.near[scan.between_gates][:, missed].any():
+        if not missed.any() or 2 * hit > int(followed.sum()):
             return None
         return self._widened_association(
             z, attrs, R, known_ids, noise,
             lambda second: not second.refused and int(followed[second.assoc[second.assoc >= 0]].sum()) > hit)
 
     def _followed(self, scan: ScanAssociation) -> np.ndarray:
-        """(n,) bool: the features followed from the last scan (``kidnap_evidence``)."""
-        c = self.config.kidnap
+        """(n,) bool: the features followed (``kidnap_evidence``), as the kidnap detector counts them."""
+        c, born_before = self.config.kidnap, self.detector.born_before
         zhat = scan.predicted[0]
         expected = kidnap_evidence.expected_features(self.ekf, self.table, self.sensor, zhat, self.t, c.recent_scans,
-                                                     None)
-        return kidnap_evidence.followed_features(self.table, self.sensor, zhat, self.t, expected, None)
+                                                     born_before)
+        return kidnap_evidence.followed_features(self.table, self.sensor, zhat, self.t, expected, born_before)
 
     def _widened_association(self, z, attrs, R, known_ids, noise, accept) -> ScanAssociation | None:
         """Associate the scan again with this step's process noise ``noise`` (3x3) widened to
@@ -346,10 +361,18 @@ class FeatureSLAM:
         prediction noise would be). Returns the association and keeps the widened covariance if
         ``accept(association)``; else restores the covariance and returns None."""
         ekf = self.ekf
-        kept = ekf.P[:3, :3].copy()
+        kept, shares = ekf.P[:3, :3].copy(), self._clutter_shares
+        sigma2 = self.config.kidnap.recovery_sigma ** 2
         # Symmetrised here, off the per-step path: G Q G^T is symmetric only to rounding.
-        ekf.P[:3, :3] += (self.config.kidnap.recovery_sigma ** 2 - 1.0) * 0.5 * (noise + noise.T)
-        scan = self._associate(z, attrs, R, known_ids)
+        ekf.P[:3, :3] += (sigma2 - 1.0) * 0.5 * (noise + noise.T)
+        if shares is not None:
+            # the turn reading that moved the features moved the last scan's detections too
+            u, Q, z_prev, R_prev, z_now, R_now = shares.args[:6]
+            self._clutter_shares = self._shares_with(u, sigma2 * Q, (z_prev, R_prev), z_now, R_now)
+        try:
+            scan = self._associate(z, attrs, R, known_ids)
+        finally:
+            self._clutter_shares = shares
         if not accept(scan):
             ekf.P[:3, :3] = kept
             return None

@@ -11,12 +11,14 @@ detection falls:
     S_ij = H_q G_j R_j G_j^T H_q^T + H_u Q H_u^T + R_i,
 
 the range-bearing model of ``geometry.observe_points`` seen from pose ``u`` of the previous
-frame. Observation i is *persistent* when some j has nu^T S_ij^-1 nu within the chi-square gate.
+frame. Observation i is *persistent* when some j has nu^T S_ij^-1 nu within the chi-square gate
+(``persistent_gates``).
 
-For the chance test of a pairing (``scan_association``, ``GateConfig.chance_limit``) a persistent
-observation is clutter only if a spurious detection happened to land in one of those gates: the
-clutter density that could fit it is the sensor's times that chance, the gates' area over the
-sensor's range x field of view. An observation the previous scan did not see is clutter
+For the chance test of a pairing (``scan_association``, ``GateConfig.chance_limit``): of the
+spurious detections that would fit the pairing's gate (area V_i), those that would also look
+persistent fall in the previous gates that hold it (area A_i, the gates' ellipses pi gamma
+sqrt(det S_ij)); so for a persistent observation the clutter density that could fit it is the
+sensor's times min(1, A_i / V_i). An observation the previous scan did not see is clutter
 ``GateConfig.new_detection_odds`` times likelier than the sensor's density says: nearly every
 spurious detection is such a one, and only the few detections of a landmark that follow a
 missed one are (``log_clutter_shares``). A pairing in a wide gate is then still made when its
@@ -39,17 +41,15 @@ from .geometry import observe_points, polar_to_local
 from . import sensor_noise
 
 
-def log_clutter_shares(u, Q, z_prev, R_prev, z, R, gate: float, sensor_area: float, odds: float, obs) -> np.ndarray:
-    """(k,) log of the multiple of the sensor's clutter density that could fit observations
-    ``obs`` (indices into ``z`` (m, 2), noise ``R``) given the previous scan ``z_prev`` (p, 2),
-    noise ``R_prev``, and the odometry increment ``u`` (3,) with covariance ``Q`` between the
-    scans: log ``odds`` for an observation outside every previous observation's ``gate``
-    (chi-square, 2 dof), else the log of the area of those gates (pi gate sqrt(det S)) over
-    ``sensor_area`` (m rad), at most 0 (module docstring)."""
+def persistent_gates(u, Q, z_prev, R_prev, z, R, gate: float, obs) -> tuple[np.ndarray, np.ndarray]:
+    """For observations ``obs`` (indices into ``z`` (m, 2), noise ``R`` (2, 2) or (m, 2, 2)) given
+    the previous scan ``z_prev`` (p, 2), noise ``R_prev``, and the odometry increment ``u`` (3,)
+    with covariance ``Q`` between the scans: (k,) bool, persistent (inside the chi-square ``gate``,
+    2 dof, of some previous observation's prediction), and (k,) the log of the summed area (m rad)
+    of the previous gates that hold it (-inf for none; module docstring)."""
     obs = np.asarray(obs, dtype=np.intp)
-    out = np.full(len(obs), math.log(odds))
     if len(obs) == 0 or len(z_prev) == 0:
-        return out
+        return np.zeros(len(obs), bool), np.full(len(obs), -math.inf)
     q, Gq = polar_to_local(z_prev)
     zhat, Hu, Hq = observe_points(np.asarray(u, float), q)
     A = Hq @ Gq
@@ -60,8 +60,19 @@ def log_clutter_shares(u, Q, z_prev, R_prev, z, R, gate: float, sensor_area: flo
     nu1 = wrap_angle(z[obs, 1:2] - zhat[:, 1])
     a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
     det = np.maximum(a * c - b * b, 1e-300)
-    d2 = (c * nu0 * nu0 - 2.0 * b * nu0 * nu1 + a * nu1 * nu1) / det
-    persistent = (d2 <= gate).any(axis=1)
-    area = (math.pi * gate * np.sqrt(det)).sum(axis=1)
-    out[persistent] = np.log(np.minimum(area[persistent] / sensor_area, 1.0))
+    inside = (c * nu0 * nu0 - 2.0 * b * nu0 * nu1 + a * nu1 * nu1) / det <= gate
+    area = np.where(inside, math.pi * gate * np.sqrt(det), 0.0).sum(axis=1)
+    persistent = inside.any(axis=1)
+    with np.errstate(divide="ignore"):
+        return persistent, np.log(area)
+
+
+def log_clutter_shares(u, Q, z_prev, R_prev, z, R, gate: float, odds: float, obs, log_pair_area) -> np.ndarray:
+    """(k,) log of the multiple of the sensor's clutter density that could fit the pairings of
+    observations ``obs`` (``persistent_gates``' arguments), whose gates have log areas
+    ``log_pair_area`` (k,) (pi gamma sqrt(det S) of each pairing's individual gate, at ``gate``):
+    min(0, log A_i - log V_i) for a persistent observation, log ``odds`` for another."""
+    persistent, log_area = persistent_gates(u, Q, z_prev, R_prev, z, R, gate, obs)
+    out = np.full(len(persistent), math.log(odds))
+    out[persistent] = np.minimum(0.0, log_area[persistent] - np.asarray(log_pair_area, float)[persistent])
     return out

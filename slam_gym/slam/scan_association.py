@@ -52,9 +52,10 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     and ``true_ids`` (n,) the features'; even true ids are gated, since after a kidnap they would
     drive the filter with huge innovations).
 
-    ``clutter_shares``: optional callable, observation indices (k,) -> (k,) log of the multiple
-    of the sensor's clutter density that could fit each (``persistence.log_clutter_shares``),
-    asked only of a hypothesis in a gate wide enough for it to matter.
+    ``clutter_shares``: optional callable, (observation indices (k,), log area of each one's
+    pairing gate (k,)) -> (k,) log of the multiple of the sensor's clutter density that could fit
+    each (``persistence.log_clutter_shares``), asked only of a hypothesis in a gate wide enough
+    for it to matter (and only with ``GateConfig.new_detection_odds``).
     """
     m = len(z)
     pred = ekf.predict_observations()  # linearised at first estimates if the EKF uses them
@@ -106,7 +107,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
             except np.linalg.LinAlgError:
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
-                if _by_chance(prepared.log_det_S, rows, gates, sensor, clutter_shares):
+                if _by_chance(prepared.log_det_S, rows, gates, sensor, clutter_shares,
+                              np.broadcast_to(det, d2.shape)[rows, feats]):
                     return ScanAssociation(assoc, may_be_new, pred, None, between, near, refused=True)
                 assoc[rows] = feats
                 return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
@@ -136,7 +138,8 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         S = ekf.predicted_covariance(feats, Hr[feats], Hf[feats])
         S += sensor_noise.block_diagonal(sensor_noise.rows(R, obs), len(obs))
         sign, log_det = np.linalg.slogdet(S)
-        if sign <= 0 or _by_chance(float(log_det), obs, gates, sensor, clutter_shares):
+        if sign <= 0 or _by_chance(float(log_det), obs, gates, sensor, clutter_shares,
+                                   np.broadcast_to(det, d2.shape)[obs, feats]):
             return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near, refused=True)
     return ScanAssociation(assoc, may_be_new, pred, None, between, near,
                            *_pairing_statistics(assoc, d2, det, det_r))
@@ -147,21 +150,24 @@ def _weighs_chance(gates: GateConfig, sensor: SensorModel) -> bool:
     return gates.chance_limit is not None and sensor.clutter_rate > 0.0
 
 
-def _by_chance(log_det_S: float, obs, gates: GateConfig, sensor: SensorModel, clutter_shares=None) -> bool:
+def _by_chance(log_det_S: float, obs, gates: GateConfig, sensor: SensorModel, clutter_shares=None,
+               pair_det=None) -> bool:
     """Whether spurious detections would fit a hypothesis pairing observations ``obs`` (k,) with
     innovation covariance S about as well (``association.chance_fits`` above
-    ``GateConfig.chance_limit``): at the sensor's clutter density, or (``clutter_shares`` given)
-    at each observation's multiple of it."""
+    ``GateConfig.chance_limit``): at the sensor's clutter density, or (``clutter_shares`` given,
+    and ``GateConfig.new_detection_odds``) at each observation's multiple of it;
+    ``pair_det`` (k,): det of each pairing's individual innovation covariance."""
     if not _weighs_chance(gates, sensor):
         return False
     density = sensor.clutter_rate / (sensor.max_range * sensor.fov)
     limit = math.log(gates.chance_limit)
     log_fits = log_chance_fits(log_det_S, len(obs), density, gates.joint_confidence)
-    if clutter_shares is None:
+    if clutter_shares is None or gates.new_detection_odds is None:
         return log_fits > limit
     if log_fits + len(obs) * math.log(gates.new_detection_odds) <= limit:
         return False  # chance would not fit it even were none of them seen in the last scan
-    return log_fits + float(np.sum(clutter_shares(obs))) > limit
+    log_pair_area = math.log(math.pi * chi2_threshold(gates.individual_confidence, 2)) + 0.5 * np.log(pair_det)
+    return log_fits + float(np.sum(clutter_shares(obs, log_pair_area))) > limit
 
 
 def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:
