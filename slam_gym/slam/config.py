@@ -297,7 +297,7 @@ class KidnapConfig:
         default): such scans are never suspicious. Through a 68-degree camera this evidence
         does not yet tell a kidnap from a filter drifting on its own: at 9 it finds 2 of the 12
         kidnaps of ``benchmarks/cml_stress.py`` within 30 steps (the per-scan test none) and
-        declares 61 losses, with 11 relocations, in its 144 episodes without a kidnap
+        declares 50 losses, with 10 relocations, in its 144 episodes without a kidnap
         (``docs/results.md``, the ``thin_evidence`` variant).
     lost_rate : the share of expected features a lost robot re-finds by chance (below 0.2, the
         floor of the learned re-detection rate).
