@@ -68,6 +68,12 @@ def innovations(z, zhat):
     return nu
 
 
+def mahalanobis_2d(n0, n1, s00, s01, s11, det):
+    """nu^T S^-1 nu for 2-vectors nu = (n0, n1) and symmetric S = [[s00, s01], [s01, s11]] with
+    determinant ``det``, in closed form, elementwise over arrays (broadcasting)."""
+    return (s11 * n0 * n0 - 2.0 * s01 * n0 * n1 + s00 * n1 * n1) / det
+
+
 def individual_d2(z, zhat, S_pred, R):
     """Individual-compatibility Mahalanobis distances (m, c); ``R`` (2, 2) or (m, 2, 2)."""
     c = len(zhat)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .association import mahalanobis_2d
 from .config import CandidateConfig
 from .feature_columns import FeatureColumns
 from .geometry import polar_to_world
@@ -55,8 +56,7 @@ def gated_pairs(a, a_cov, b, b_cov, gate: float):
     d = a[:, None, :] - b[None, :, :]
     S = a_cov[:, None] + b_cov[None, :]
     det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-    d2 = (S[..., 1, 1] * d[..., 0] ** 2 - 2.0 * S[..., 0, 1] * d[..., 0] * d[..., 1]
-          + S[..., 0, 0] * d[..., 1] ** 2) / np.maximum(det, 1e-300)
+    d2 = mahalanobis_2d(d[..., 0], d[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 1], np.maximum(det, 1e-300))
     ii, jj = np.nonzero(d2 <= gate)
     order = np.argsort(d2[ii, jj], kind="stable")
     used_a, used_b = set(), set()

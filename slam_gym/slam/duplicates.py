@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .association import chi2_threshold
+from .association import chi2_threshold, mahalanobis_2d
 from .config import MergeConfig
 
 
@@ -95,7 +95,7 @@ class DuplicateMerger:
         det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
         if det <= 0.0:
             return bool(d @ d < 1e-12)
-        d2 = (S[1, 1] * d[0] ** 2 - 2.0 * S[0, 1] * d[0] * d[1] + S[0, 0] * d[1] ** 2) / det
+        d2 = mahalanobis_2d(d[0], d[1], S[0, 0], S[0, 1], S[1, 1], det)
         return bool(d2 <= self.gate)
 
     def forget(self, handles) -> None:

@@ -37,6 +37,7 @@ import numpy as np
 
 from slam_gym.angles import wrap_angle
 
+from .association import mahalanobis_2d
 from .geometry import observe_points, polar_to_local
 from . import sensor_noise
 
@@ -60,7 +61,7 @@ def persistent_gates(u, Q, z_prev, R_prev, z, R, gate: float, obs) -> tuple[np.n
     nu1 = wrap_angle(z[obs, 1:2] - zhat[:, 1])
     a, b, c = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
     det = np.maximum(a * c - b * b, 1e-300)
-    inside = (c * nu0 * nu0 - 2.0 * b * nu0 * nu1 + a * nu1 * nu1) / det <= gate
+    inside = mahalanobis_2d(nu0, nu1, a, b, c, det) <= gate
     area = np.where(inside, math.pi * gate * np.sqrt(det), 0.0).sum(axis=1)
     persistent = inside.any(axis=1)
     with np.errstate(divide="ignore"):

@@ -16,7 +16,7 @@ import numpy as np
 from slam_gym.angles import wrap_angle
 
 from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates, known_association,
-                          log_chance_fits, nearest_neighbour, unary_test)
+                          log_chance_fits, mahalanobis_2d, nearest_neighbour, unary_test)
 from .bars import BarMap
 from .config import GateConfig, SensorModel
 from .ekf import FeatureEKF, PreparedUpdate
@@ -66,7 +66,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     det = b00 * b11 - b01 * b01
     nu0 = z[:, 0:1] - zhat[:, 0]
     nu1 = wrap_angle(z[:, 1:2] - zhat[:, 1])
-    d2 = (b11 * nu0 * nu0 - 2.0 * b01 * nu0 * nu1 + b00 * nu1 * nu1) / det
+    d2 = mahalanobis_2d(nu0, nu1, b00, b01, b11, det)
     det_r = r00 * r11 - r01 * r01  # a float, or (m, 1) with one R per observation
     ic_ok = d2 <= chi2_threshold(gates.individual_confidence, 2)
     # The bar test only where the point test passes (a few features of the map).
