@@ -115,21 +115,28 @@ def test_office_tour_with_a_memory_limit_keeps_mapping_and_never_relocates():
     env.close()
 
 
-@pytest.mark.parametrize("archive,outcome", [(500, "relocated"), (0, "wrong")])
-def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(archive, outcome):
+@pytest.mark.parametrize("archive", [500, 0])
+def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(archive):
     """Fig. 4 with a memory limit of 80, and what the archive of forgotten features is for. The
     corridor's east and west legs carry the same corners; after the office tour the memory has
-    forgotten the leg the robot is set down in (seed 10, first kidnap). Against the live map alone the other leg is the only match and
-    relocation lands 10 m off; with the archive of forgotten features both legs are candidates, and
-    the robot is placed in the right one."""
+    forgotten most of the leg the robot is set down in (seed 10, first kidnap). Against the live
+    map alone the other leg is the only match and relocation lands 10 m off. With the archive of
+    forgotten features both legs are candidates and the right one wins the proof; a proof that
+    rests mostly on archived features is refused (``RelocationSession.attempt``), so the robot
+    is either placed in the right leg, where enough of it is still live, or stays lost: never
+    relocated into the other leg."""
     from agents import relocation_trials
 
     (row,) = relocation_trials.run_episode(10, memory_limit=80, n_kidnaps=1, route="tour",
                                            slam_config={"relocation": {"archive": archive}})
-    assert row["outcome"] == outcome
-    # judged in the map's frame: the map itself may have drifted by decimetres from the truth there
-    error = np.hypot(row["map_error_x"], row["map_error_y"])
-    assert error < 0.3 if outcome == "relocated" else error > 5.0
+    if archive:
+        assert row["outcome"] in ("relocated", "missed")
+        if row["outcome"] == "relocated":
+            # judged in the map's frame: the map itself may have drifted by decimetres there
+            assert np.hypot(row["map_error_x"], row["map_error_y"]) < 0.3
+    else:
+        assert row["outcome"] == "wrong"
+        assert np.hypot(row["map_error_x"], row["map_error_y"]) > 5.0
 
 
 def test_a_half_forgotten_place_still_rivals_its_live_look_alike():

@@ -66,9 +66,10 @@ Choices the papers leave open, written down here:
   step's process noise widened to ``KidnapConfig.recovery_sigma`` SD (``_second_look``). A turn
   reading 4 SD off (for Gaussian noise, one step in 16,000) fails every individual gate; without the
   second look the filter would declare itself lost and hold every scan back until a proof found it
-  where it already was. A real kidnap moves the robot far beyond such a widened gate. A scan that
-  is not suspicious (with relocation enabled) gets the second look too when it missed at least
-  half of the features it followed and an observation fell beside one of them
+  where it already was. A real kidnap moves the robot far beyond such a widened gate. A thin scan
+  (too few observations or expected features for the detector to judge it alone) that is not
+  suspicious (with relocation enabled) gets the second look too when it missed at least half of
+  the features it followed and an observation fell beside one of them
   (``_missed_second_look``): through a narrow camera the one or two features in view leave their
   gates together, too few to be judged for a kidnap, and would be mapped again from the drifting
   pose.
@@ -246,9 +247,10 @@ class FeatureSLAM:
                     scan, n_exp, n_hit = second
                     suspicious = False
             elif not suspicious and c.kidnap.recovery_sigma is not None and scan.between_gates is not None \
-                    and scan.between_gates.any():
+                    and scan.between_gates.any() and self.detector.thin(m, n_exp):
                 # An observation beside a feature it could not pair: with the features followed
                 # from the last scan missed, the turn reading may be off by more than the gate.
+                # Only on a thin scan: one the detector would judge keeps its own verdict.
                 second = self._missed_second_look(scan, z, attrs, R, known_ids, noise)
                 if second is not None:
                     scan = second
@@ -322,14 +324,14 @@ class FeatureSLAM:
         return None if second is None else (second, verdict[1], verdict[2])
 
     def _missed_second_look(self, scan: ScanAssociation, z, attrs, R, known_ids, noise):
-        """The second look (``_second_look``) at a scan that is not suspicious, when it missed at
-        least half of the features followed (``kidnap_evidence.followed_features``: paired in the
-        last scan and still in view, or expected) and an observation fell between the gates of
-        one of those missed: kept (widened covariance and all) if it re-finds more of the
-        followed features, else None. A turn reading a few SD off moves a feature seen one step
-        ago just outside its individual gate; through a narrow camera the one or two features in
-        view are then lost together, and the filter would map them again from the drifting
-        pose."""
+        """The second look (``_second_look``) at a thin scan (``KidnapDetector.thin``) that is not
+        suspicious, when it missed at least half of the features followed
+        (``kidnap_evidence.followed_features``: paired in the last scan and still in view, or
+        expected) and an observation fell between the gates of one of those missed: kept
+        (widened covariance and all) if it re-finds more of the followed features, else None. A
+        turn reading a few SD off moves a feature seen one step ago just outside its individual
+        gate; through a narrow camera the one or two features in view are then lost together,
+        and the filter would map them again from the drifting pose."""
         unpaired = np.ones(self.n_features, bool)
         unpaired[scan.assoc[scan.assoc >= 0]] = False
         beside = scan.near[scan.between_gates][:, unpaired].any(axis=0)

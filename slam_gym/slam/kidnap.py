@@ -64,6 +64,12 @@ class KidnapDetector:
     def rate(self) -> float:
         return float(np.clip(self._hits / self._exp, 0.2, 0.99))
 
+    def thin(self, n_obs: int, n_expected: int) -> bool:
+        """Whether a scan of ``n_obs`` observations with ``n_expected`` features expected in view
+        is too thin to be judged alone (``KidnapConfig.min_observations``, ``min_expected``): its
+        evidence accumulates instead."""
+        return n_obs < self.config.min_observations or n_expected < self.config.min_expected
+
     def suspicious(self, n_obs: int, n_expected: int, n_hit: int, n_paired: int | None = None,
                    followed: tuple[int, int] | None = None) -> bool:
         """Whether this scan is evidence of a kidnap (a scan with enough observations and expected
@@ -72,7 +78,7 @@ class KidnapDetector:
         Pure until ``update`` commits the accumulated evidence of the scan judged last."""
         c = self.config
         n_paired = n_hit if n_paired is None else n_paired
-        if n_obs >= c.min_observations and n_expected >= c.min_expected:
+        if not self.thin(n_obs, n_expected):
             if n_paired > c.max_hit_ratio * n_expected:
                 verdict = False
             else:
