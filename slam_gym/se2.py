@@ -14,6 +14,8 @@ that keep a heading for display or comparison wrap it with :func:`slam_gym.angle
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from slam_gym.angles import wrap_angle
@@ -88,6 +90,8 @@ def _half_cot_terms(theta: np.ndarray) -> np.ndarray:
 
 def _sinc_terms(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``sin(t)/t`` and ``(1 - cos t)/t``, the entries of V(theta), stable at theta = 0."""
+    if np.ndim(theta) == 0:
+        return _sinc_scalar(float(theta))
     t2 = theta * theta
     small = np.abs(theta) < _SMALL_ANGLE
     safe = np.where(small, 1.0, theta)
@@ -96,6 +100,20 @@ def _sinc_terms(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         small, theta * (0.5 - t2 / 24.0 + t2 * t2 / 720.0), 2.0 * np.sin(0.5 * safe) ** 2 / safe
     )
     return a, b
+
+
+def _sinc_scalar(t: float) -> tuple[float, float]:
+    """``_sinc_terms`` of one angle (math, not numpy: called once per EKF update)."""
+    t2 = t * t
+    if abs(t) < _SMALL_ANGLE:
+        return 1.0 - t2 / 6.0 + t2 * t2 / 120.0, t * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
+    return math.sin(t) / t, 2.0 * math.sin(0.5 * t) ** 2 / t
+
+
+def exp_translation_matrix(omega: float) -> np.ndarray:
+    """V(omega) (2, 2), the matrix ``exp`` takes the tangent's translation ``rho`` by."""
+    a, b = _sinc_terms(float(omega))
+    return np.array([[a, -b], [b, a]])
 
 
 def exp(xi: np.ndarray) -> np.ndarray:

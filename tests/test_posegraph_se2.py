@@ -1,5 +1,7 @@
 """SE(2) primitives and edge Jacobians against finite differences and closed forms."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.linalg import expm, logm
@@ -88,3 +90,13 @@ def test_residual_is_log_not_plain_difference():
     assert not np.allclose(xi[:2], [1.0, 0.5], atol=0.1)
     r = se2_residuals(np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 2.0]]), np.array([0]), np.array([1]), np.zeros((1, 3)))
     assert np.allclose(r[0], xi)
+
+
+@pytest.mark.parametrize("omega", [0.0, 3e-3, -0.009, 0.011, 0.7, -2.9])
+def test_exp_translation_matrix_is_exp_on_the_translation(omega):
+    """V(omega) rho is exp's translation for one angle (the scalar path of the small-angle series
+    and of the closed form) as for a batch."""
+    rho = np.array([0.3, -1.2])
+    V = se2.exp_translation_matrix(omega)
+    np.testing.assert_allclose(V @ rho, se2.exp(np.array([[rho[0], rho[1], omega]]))[0, :2], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(V[0, 0], math.sin(omega) / omega if omega else 1.0, rtol=1e-12)

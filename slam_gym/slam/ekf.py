@@ -301,21 +301,24 @@ class FeatureEKF:
             self.x[2] = wrap_angle(float(self.x[2]))
             return
         omega = float(delta[2])
-        q = np.vstack([self.x[:2], self.x[3:].reshape(-1, 2)])  # every position: the robot's, the features'
-        dq = np.vstack([delta[:2], delta[3:].reshape(-1, 2)])
-        # xi = T(x)^-1 delta: each position's translation part, delta_q - omega J q.
-        rho = dq - omega * np.column_stack([-q[:, 1], q[:, 0]])
-        moved = se2.exp(np.column_stack([rho, np.full(len(q), omega)]))[:, :2]  # V(omega) rho
         c, s = np.cos(omega), np.sin(omega)
-        shift = np.column_stack([c * q[:, 0] - s * q[:, 1], s * q[:, 0] + c * q[:, 1]]) + moved - q
-        self.x[:2] += shift[0]
-        self.x[2] = wrap_angle(float(self.x[2]) + omega)
-        self.x[3:] += shift[1:].ravel()
+        # xi = T(x)^-1 delta: each position q's translation part is dq - omega J q, and the
+        # position moves to Rot q + V(omega) (dq - omega J q): by shift = V dq + A q.
+        V = se2.exp_translation_matrix(omega)
+        A = np.array([[c - 1.0 - omega * V[0, 1], -s + omega * V[0, 0]],
+                      [s - omega * V[1, 1], c - 1.0 + omega * V[1, 0]]])  # Rot - I - omega V J
+        x = self.x
+        shift_robot = V @ delta[:2] + A @ x[:2]
+        shift = delta[3:].reshape(-1, 2) @ V.T + x[3:].reshape(-1, 2) @ A.T  # the features'
+        x[:2] += shift_robot
+        x[2] = wrap_angle(float(x[2]) + omega)
+        x[3:] += shift.ravel()
         # P <- M P M^T with M = I + u e_theta^T, u = J (q+ - q) on the position rows (exactly symmetric).
-        u = np.zeros(len(self.x))
-        turned = np.column_stack([-shift[:, 1], shift[:, 0]])
-        u[:2] = turned[0]
-        u[3:] = turned[1:].ravel()
+        u = np.zeros(len(x))
+        u[0], u[1] = -shift_robot[1], shift_robot[0]
+        turned = u[3:].reshape(-1, 2)
+        turned[:, 0] = -shift[:, 1]
+        turned[:, 1] = shift[:, 0]
         # M P M^T = P + u v^T + v u^T with v = P e_theta + (P_theta_theta / 2) u: one outer product.
         v = self.P[2] + 0.5 * self.P[2, 2] * u
         uv = np.outer(u, v)
