@@ -88,8 +88,9 @@ def _half_cot_terms(theta: np.ndarray) -> np.ndarray:
     return np.where(small, series, direct)
 
 
-def _sinc_terms(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sin(t)/t`` and ``(1 - cos t)/t``, the entries of V(theta), stable at theta = 0."""
+def _sinc_terms(theta):
+    """``sin(t)/t`` and ``(1 - cos t)/t``, the entries of V(theta), stable at theta = 0: arrays
+    like ``theta``, or floats for one angle."""
     if np.ndim(theta) == 0:
         return _sinc_scalar(float(theta))
     t2 = theta * theta
@@ -112,7 +113,7 @@ def _sinc_scalar(t: float) -> tuple[float, float]:
 
 def exp_translation_matrix(omega: float) -> np.ndarray:
     """V(omega) (2, 2), the matrix ``exp`` takes the tangent's translation ``rho`` by."""
-    a, b = _sinc_terms(float(omega))
+    a, b = _sinc_scalar(float(omega))
     return np.array([[a, -b], [b, a]])
 
 

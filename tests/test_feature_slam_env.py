@@ -121,10 +121,10 @@ def test_a_kidnap_into_a_forgotten_look_alike_corridor_leg(archive):
     corridor's east and west legs carry the same corners; after the office tour the memory has
     forgotten most of the leg the robot is set down in (seed 10, first kidnap). Against the live
     map alone the other leg is the only match and relocation lands 10 m off. With the archive of
-    forgotten features both legs are candidates and the right one wins the proof; a proof that
-    rests mostly on archived features is refused (``RelocationSession.attempt``), so the robot
-    is either placed in the right leg, where enough of it is still live, or stays lost: never
-    relocated into the other leg."""
+    forgotten features both legs are candidates and the other leg cannot win; a proof that rests
+    mostly on archived features is refused (``RelocationSession.attempt``), so the robot is
+    placed in the right leg if enough of it is still live, or stays lost. (That relocation with
+    the archive does succeed in a half-forgotten place is the next test's.)"""
     from agents import relocation_trials
 
     (row,) = relocation_trials.run_episode(10, memory_limit=80, n_kidnaps=1, route="tour",

@@ -301,15 +301,12 @@ class FeatureEKF:
             self.x[2] = wrap_angle(float(self.x[2]))
             return
         omega = float(delta[2])
-        c, s = np.cos(omega), np.sin(omega)
         # xi = T(x)^-1 delta: each position q's translation part is dq - omega J q, and the
-        # position moves to Rot q + V(omega) (dq - omega J q): by shift = V dq + A q.
+        # position moves to Rot q + V(omega) (dq - omega J q) = q + V dq, since omega V J = Rot - I.
         V = se2.exp_translation_matrix(omega)
-        A = np.array([[c - 1.0 - omega * V[0, 1], -s + omega * V[0, 0]],
-                      [s - omega * V[1, 1], c - 1.0 + omega * V[1, 0]]])  # Rot - I - omega V J
         x = self.x
-        shift_robot = V @ delta[:2] + A @ x[:2]
-        shift = delta[3:].reshape(-1, 2) @ V.T + x[3:].reshape(-1, 2) @ A.T  # the features'
+        shift_robot = V @ delta[:2]
+        shift = delta[3:].reshape(-1, 2) @ V.T  # the features'
         x[:2] += shift_robot
         x[2] = wrap_angle(float(x[2]) + omega)
         x[3:] += shift.ravel()

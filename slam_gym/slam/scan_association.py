@@ -108,7 +108,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
                 prepared = None
             if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
                 if _by_chance(prepared.log_det_S, rows, gates, sensor, clutter_shares,
-                              _pairs(det, rows, feats)):
+                              sensor_noise.at_pairings(det, rows, feats)):
                     return ScanAssociation(assoc, may_be_new, pred, None, between, near, refused=True)
                 assoc[rows] = feats
                 return ScanAssociation(assoc, may_be_new, pred, prepared, between, near,
@@ -139,7 +139,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
         S += sensor_noise.block_diagonal(sensor_noise.rows(R, obs), len(obs))
         sign, log_det = np.linalg.slogdet(S)
         if sign <= 0 or _by_chance(float(log_det), obs, gates, sensor, clutter_shares,
-                                   _pairs(det, obs, feats)):
+                                   sensor_noise.at_pairings(det, obs, feats)):
             return ScanAssociation(np.full(m, -1, dtype=np.intp), may_be_new, pred, None, between, near, refused=True)
     return ScanAssociation(assoc, may_be_new, pred, None, between, near,
                            *_pairing_statistics(assoc, d2, det, det_r))
@@ -172,17 +172,12 @@ def _by_chance(log_det_S: float, obs, gates: GateConfig, sensor: SensorModel, cl
 
 def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray]:
     """Per pairing of ``assoc`` (m,): its individual distance (from ``d2`` (m, n)) and
-    det(R) / det(S) (``det_s`` broadcast to (m, n), ``det_r`` to (m, 1))."""
+    det(R) / det(S) (``det_s`` (n,) or (m, n), ``det_r`` a float or (m, 1):
+    ``sensor_noise.at_pairings``)."""
     obs = np.flatnonzero(assoc >= 0)
     feats = assoc[obs]
-    share = (det_r if np.ndim(det_r) == 0 else det_r[obs, 0]) / _pairs(det_s, obs, feats)
+    share = sensor_noise.at_pairings(det_r, obs, feats) / sensor_noise.at_pairings(det_s, obs, feats)
     return d2[obs, feats], share
-
-
-def _pairs(a, obs, feats) -> np.ndarray:
-    """The entries of ``a`` ((n,) per feature, or (m, n) per observation and feature) at the
-    pairings (``obs`` (k,), ``feats`` (k,))."""
-    return a[feats] if a.ndim == 1 else a[obs, feats]
 
 
 def features_in_view(ekf: FeatureEKF, sensor: SensorModel, zhat=None) -> np.ndarray:

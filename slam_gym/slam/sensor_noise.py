@@ -90,6 +90,17 @@ def entries(R: np.ndarray):
     return R[:, 0, 0, None], 0.5 * (R[:, 0, 1] + R[:, 1, 0])[:, None], R[:, 1, 1, None]
 
 
+def at_pairings(a, obs, feats):
+    """The entries at the pairings (``obs`` (k,), ``feats`` (k,)) of a table computed from R's
+    ``entries``: (n,) per feature or (m, n) per observation and feature, a float or (m, 1) per
+    observation."""
+    if np.ndim(a) == 0:
+        return a
+    if a.shape[-1] == 1 and a.ndim == 2:
+        return a[obs, 0]
+    return a[feats] if a.ndim == 1 else a[obs, feats]
+
+
 def block_diagonal(R: np.ndarray, k: int) -> np.ndarray:
     """blockdiag(R_1, ..., R_k) (2k, 2k) of k observations (``R`` already their rows)."""
     return repeated_block_diag(k, R) if R.ndim == 2 else block_diag_stack(R)
