@@ -88,11 +88,8 @@ def _half_cot_terms(theta: np.ndarray) -> np.ndarray:
     return np.where(small, series, direct)
 
 
-def _sinc_terms(theta):
-    """``sin(t)/t`` and ``(1 - cos t)/t``, the entries of V(theta), stable at theta = 0: arrays
-    like ``theta``, or floats for one angle."""
-    if np.ndim(theta) == 0:
-        return _sinc_scalar(float(theta))
+def _sinc_terms(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin(t)/t`` and ``(1 - cos t)/t``, the entries of V(theta), stable at theta = 0."""
     t2 = theta * theta
     small = np.abs(theta) < _SMALL_ANGLE
     safe = np.where(small, 1.0, theta)
@@ -104,7 +101,8 @@ def _sinc_terms(theta):
 
 
 def _sinc_scalar(t: float) -> tuple[float, float]:
-    """``_sinc_terms`` of one angle (math, not numpy: called once per EKF update)."""
+    """``_sinc_terms`` of one angle, with math rather than numpy (``exp_translation_matrix`` is
+    called once per EKF update, where numpy's per-call cost on a scalar dominates)."""
     t2 = t * t
     if abs(t) < _SMALL_ANGLE:
         return 1.0 - t2 / 6.0 + t2 * t2 / 120.0, t * (0.5 - t2 / 24.0 + t2 * t2 / 720.0)
