@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
 import sys
 import tempfile
@@ -72,27 +73,51 @@ def _driver(name: str, env, seed: int):
     return PlanFollower([(c.x1 - 0.8, y), (c.x0 + 0.8, y)], pose_source="truth")
 
 
+# A kidnap sets the robot down where it has been at least this many steps earlier (its map holds
+# that place), at least KIDNAP_DISTANCE m away, at a pose whose scan held at least two features.
+KIDNAP_AGE = 100
+KIDNAP_DISTANCE = 3.0
+
+
 def record(cell: dict, steps: int, directory: str, kidnap_at=()) -> tuple[str, list[int]]:
-    """Simulate one episode and write its trace; returns the path and the steps kidnapped at."""
+    """Simulate one episode and write its trace; returns the path and the steps kidnapped at.
+
+    At each step of ``kidnap_at`` the robot is set down in a mapped place: a pose of its own
+    route (with its heading, and the plan driver's next waypoint from there) drawn from the steps
+    at least ``KIDNAP_AGE`` earlier, ``KIDNAP_DISTANCE`` m or more from where it is, whose scan
+    saw at least two features."""
     import gymnasium as gym
 
     import slam_gym  # noqa: F401
-    from slam_gym.wrappers import KidnapWrapper, RecordSLAMTrace
+    from slam_gym.wrappers import RecordSLAMTrace
 
     name = "-".join(f"{k}{v}" for k, v in cell.items()) + (f"-kidnap{len(kidnap_at)}" if kidnap_at else "")
     env = gym.make("ScoutSLAM-v0", layout=cell["layout"], fov_deg=cell["fov"], encoder_noise_deg_s=cell["noise"],
                    clutter_rate=float(cell["clutter"]), feature_distinctiveness="normal", association="known",
                    max_episode_steps=steps, observation_keys=("pose_estimate", "ranges"))
-    if kidnap_at:
-        env = KidnapWrapper(env, at_steps=kidnap_at, min_distance=3.0)
     env = RecordSLAMTrace(env, directory, name_prefix=name)
     obs, info = env.reset(seed=cell["seed"])
+    base = env.unwrapped
     policy = _driver(cell["driver"], env, cell["seed"])  # after the reset: a random building is built there
+    rng = np.random.default_rng([cell["seed"], 12])
+    places = []  # (true pose, the driver's waypoint index, features seen) after each step
     kidnapped = []
     for t in range(1, steps + 1):
+        if t in kidnap_at:
+            here = base.true_pose
+            options = [p for p in places[:max(0, t - KIDNAP_AGE)]
+                       if p[2] >= 2 and math.hypot(p[0][0] - here[0], p[0][1] - here[1]) >= KIDNAP_DISTANCE]
+            if options:
+                pose, index, _ = options[int(rng.integers(len(options)))]
+                base.teleport(*pose)
+                if index is not None:
+                    policy.index = index
+                info = {**info, "true_pose": base.true_pose}  # the plan driver steers on it
         obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         if info["kidnapped"]:
             kidnapped.append(t)
+        places.append((tuple(float(v) for v in info["true_pose"]), getattr(policy, "index", None),
+                       int((base.slam_input.true_ids >= 0).sum())))
         if terminated or truncated:
             break
     env.close()
@@ -181,8 +206,9 @@ def _kidnap_rows(cell, trace, config, kidnapped) -> list[dict]:
     rows = []
     ends = kidnapped[1:] + [len(trace.steps)]
     for k, end in zip(kidnapped, ends):
-        # a loss that starts at or after the kidnap (one still running from before is no detection)
-        starts = np.flatnonzero(result.lost[k:end] & ~result.lost[k - 1:end - 1])
+        # a loss (or a relocation) that starts at or after the kidnap (one still running from
+        # before is no detection)
+        starts = np.flatnonzero((result.lost[k:end] & ~result.lost[k - 1:end - 1]) | result.relocalized[k:end])
         detected = int(starts[0]) if len(starts) else None
         reloc = np.flatnonzero(result.relocalized[k:end])
         right = None
@@ -371,7 +397,7 @@ def main(argv=None) -> int:
     print(f"cml_stress: {len(cells)} episodes of {args.steps} steps, {args.seeds} seeds a cell, "
           f"{time.time() - start:.0f} s\n")
     print_table(table)
-    print("\nKidnaps at fov 68 (plan driver, jcbb), set down at least 3 m away (steps after the kidnap;"
+    print("\nKidnaps at fov 68 (plan driver, jcbb), set down on its own route at least 3 m away (steps after the kidnap;"
           " None: never):\n")
     kidnap_rows.sort(key=lambda r: (r["variant"] != "jcbb", r["variant"], r["layout"], r["seed"],
                                     r["kidnap_step"] is None, r["kidnap_step"] or 0))
