@@ -7,7 +7,8 @@ environment calls once per step; the modules below it can be used on their own:
 - ``config``: ``FeatureSLAMConfig`` and its groups; ``ekf``: the EKF; ``association``: the unary,
   individual, binary and joint tests; ``jcbb``: the JCBB search; ``scan_association``: a scan
   against the filter's map; ``bars``, ``memory``, ``feature_table``: per-feature bookkeeping;
-  ``kidnap``: kidnap detection; ``relocation``: guess-and-proof relocation;
+  ``kidnap``: kidnap detection; ``thin_watch``: kidnaps seen through a narrow camera, by place
+  recognition on the scans after a thin miss; ``relocation``: guess-and-proof relocation;
   ``relocation_session``: its state while tracking and while lost; ``slip``: wheel slip;
   ``noise_adaptation``: the learnt scale of the sensor noise; ``geometry``: the range-bearing
   observation model.

@@ -301,6 +301,14 @@ class KidnapConfig:
         (``docs/results.md``, the ``thin_evidence`` variant).
     lost_rate : the share of expected features a lost robot re-finds by chance (below 0.2, the
         floor of the learned re-detection rate).
+    watch_scans : after a thin scan (as above) that pairs none of its observations though
+        features were followed, the scans of the next this many steps are proved merged against
+        the map as it was then, while the filter goes on as usual; a proof away from the
+        filter's pose relocates it (``thin_watch``). Needs ``relocation.enabled``. None: no watch.
+    watch_support : the jointly compatible pairings such a proof needs (the watch proves the
+        scans once they hold this many distinct points): more than ``relocation.min_support``,
+        since a few points seen through a narrow camera fit a look-alike place of a regular
+        building as well.
     """
 
     min_observations: int = 3
@@ -313,6 +321,8 @@ class KidnapConfig:
     localised_pairings: int | None = 4
     evidence_threshold: float | None = None
     lost_rate: float = 0.1
+    watch_scans: int | None = 60
+    watch_support: int = 6
 
     def __post_init__(self) -> None:
         integer("kidnap.min_observations", self.min_observations, 1)
@@ -330,6 +340,9 @@ class KidnapConfig:
         # below the floor of the learned re-detection rate (``KidnapDetector.rate``), so that a
         # miss is always evidence of a kidnap
         number("kidnap.lost_rate", self.lost_rate, 0.0, 0.2, low_open=True, high_open=True)
+        if self.watch_scans is not None:
+            integer("kidnap.watch_scans", self.watch_scans, 1)
+        integer("kidnap.watch_support", self.watch_support, 2)
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,11 @@ ground truth (``known_ids`` is the explicit, optional baseline and is ignored by
 Per step: predict (with the bumper's and the slip monitor's extra noise) -> if lost: relocation attempt
 (no map change unless it succeeds) -> associate -> kidnap evidence (a suspicious scan gets a second
 look with wider motion noise); a suspicious scan is held back (no update, no new features) and kept
-for relocation; after ``KidnapConfig.consecutive`` of them the robot is lost -> otherwise batch
-update -> bar filters and freshness -> merge duplicates -> drop unconfirmed features (clutter) ->
-candidates -> forget (only at the memory limit) -> initialise new features from observations far
-from every mapped feature and from candidates that proved themselves.
+for relocation; after ``KidnapConfig.consecutive`` of them the robot is lost -> the thin-scan watch
+(a proof elsewhere relocates) -> otherwise batch update -> bar filters and freshness -> merge
+duplicates -> drop unconfirmed features (clutter) -> candidates -> forget (only at the memory
+limit) -> initialise new features from observations far from every mapped feature and from
+candidates that proved themselves.
 
 Choices the papers leave open, written down here:
 - New features: an unpaired observation starts a feature only if it is beyond the
@@ -37,6 +38,11 @@ Choices the papers leave open, written down here:
 - Kidnap evidence from thin scans: a scan with too few observations or expected features to be
   judged alone adds to a CUSUM of the evidence (``kidnap.KidnapDetector``); features mapped
   while it builds up do not vouch for the pose, and are removed if a relocation then moves it.
+- Kidnaps through a narrow camera: a thin scan that pairs nothing though features were followed
+  starts a watch (``thin_watch.py``, ``KidnapConfig.watch_scans``): the filter goes on as usual,
+  and the scans from then on are proved merged against the map as it was; a proof elsewhere
+  with ``KidnapConfig.watch_support`` pairings relocates the filter and removes the features
+  mapped since the miss (placed from the wrong pose).
 - Memory: see ``memory.py`` (features without a freshness function are permanent; the limit is
   never exceeded, new features are refused when nothing is eligible to forget).
 - Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
@@ -94,10 +100,12 @@ from .geometry import range_bearing
 from .kidnap import KidnapDetector
 from .noise_adaptation import SensorNoiseScale
 from . import kidnap_evidence, map_maintenance, persistence
+from .relocation import relocate
 from .relocation_session import RelocationSession
 from .report import StepReport
 from .scan_association import ScanAssociation, associate_scan, features_in_view
 from .slip import SlipMonitor, bumped_covariance, contact_increment
+from .thin_watch import ThinScanWatch
 from . import sensor_noise
 
 # A relocation proof within this confidence region of the dead-reckoned pose (both uncertainties)
@@ -154,6 +162,9 @@ class FeatureSLAM:
         self._previous_scan = None  # (z, R) of the last step's scan (``persistence``)
         self._clutter_shares = None
         self._scan_size = 0.0  # running mean of the detections per scan (``CandidateConfig.clutter_share``)
+        self.watch = None
+        if c.relocation.enabled and c.kidnap.watch_scans is not None:
+            self.watch = ThinScanWatch(c.kidnap.watch_scans, c.relocation.merge_radius)
         self.t = 0
         self.lost = False
         return self._report(np.zeros(0, np.intp), np.zeros(0, bool))
@@ -220,9 +231,7 @@ class FeatureSLAM:
                                     (range_bearing(self.ekf.x[:3], self.ekf.feature_means), None, None), None)
             suspicious, _, _ = self._evidence(empty, 0)
             if self.detector.update(suspicious, self.t):
-                self._suspect_since = self.detector.born_before
-                self.lost = True
-                self.relocation.begin()
+                self._lose_track()
                 return self._report(empty.assoc, np.zeros(0, bool), lost=True)
             if suspicious:
                 return self._report(empty.assoc, np.zeros(0, bool), kidnap_suspected=True)
@@ -232,7 +241,7 @@ class FeatureSLAM:
                                 known_ids)
 
         scan = self._associate(z, attrs, R, known_ids)
-        suspicious = False
+        suspicious, n_exp = False, 0
         # A scan whose pairings were refused as chance fits says nothing of which features it saw.
         if c.relocation.enabled and not scan.refused:
             by_share, n_exp, n_hit = self._evidence(scan, m)
@@ -260,16 +269,56 @@ class FeatureSLAM:
             if not suspicious and not exempt:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious, self.t):
-                self._suspect_since = self.detector.born_before
-                self.lost = True
-                self.relocation.begin()
+                self._lose_track()
                 return self._try_relocate(z, attrs, R, known_ids)
         if suspicious:
             # Hold: a scan that may come from a kidnap must not touch the map.
             self.relocation.hold(z, attrs, R, self.ekf.x[:3])
             return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool), kidnap_suspected=True)
         self.relocation.clear_scans()
+        if self.watch is not None:
+            found = self._watch(scan, z, attrs, R, n_exp)
+            if found is not None:
+                return self._relocated(found, z, attrs, R, known_ids, moved=True)
         return self._finish(z, attrs, R, scan, known_ids)
+
+    def _watch(self, scan: ScanAssociation, z, attrs, R, n_exp: int):
+        """Place recognition on thin scans (``thin_watch``, ``KidnapConfig.watch_scans``): start
+        the watch at a thin scan that pairs nothing though features were followed, keep each
+        scan while it runs, and prove the kept scans against the map as it was when it began.
+        Returns a relocation proof away from the filter's pose (a kidnap), else None."""
+        watch, m = self.watch, len(z)
+        paired = scan.assoc[scan.assoc >= 0]
+        if not watch.active:
+            if m == 0 or len(paired) or scan.refused or self.n_features < 2 or not self.detector.thin(m, n_exp) \
+                    or not self._followed(scan).any():
+                return None
+            watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars))
+        elif watch.expired(self.t) or (self.table.born[paired] < watch.since).any():
+            # a feature mapped before the miss, re-found where the pose says: the pose is right
+            watch.stop()
+            return None
+        watch.add(z, attrs, R, self.ekf.x[:3])
+        need = self.config.kidnap.watch_support
+        if not watch.ready(need):
+            return None
+        pose = self.ekf.x[:3].copy()
+        res = relocate(*watch.merged(pose), watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
+        if not res.success or res.support < need or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
+            return None
+        since = watch.since
+        watch.stop()
+        if not self._moved(res):
+            return None
+        self._suspect_since = since  # the features mapped since the miss go with the wrong pose
+        return res
+
+    def _lose_track(self) -> None:
+        self._suspect_since = self.detector.born_before
+        self.lost = True
+        self.relocation.begin()
+        if self.watch is not None:
+            self.watch.stop()
 
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:
         c = self.config
@@ -411,11 +460,20 @@ class FeatureSLAM:
         # nothing moved. The proof's own uncertainty is that of its least-squares fit
         # (``proof_pose_std``), not the loose covariance the filter restarts with: against that
         # one, a short kidnap (half a metre, a quarter radian) would pass for a false alarm.
-        prior, prior_cov = self.ekf.x[:3].copy(), self.ekf.P[:3, :3]
-        d = res.pose - prior
+        return self._relocated(res, z, attrs, R, known_ids, self._moved(res))
+
+    def _moved(self, res) -> bool:
+        """Whether relocation proof ``res`` lies beyond the false-alarm gate of the filter's pose
+        (both uncertainties; the proof's is that of its least-squares fit, ``proof_pose_std``)."""
+        d = res.pose - self.ekf.x[:3]
         d[2] = wrap_angle(d[2])
         proof_cov = np.diag(np.square(self.config.relocation.proof_pose_std))
-        moved = float(d @ np.linalg.solve(prior_cov + proof_cov, d)) > self._false_alarm_gate
+        return float(d @ np.linalg.solve(self.ekf.P[:3, :3] + proof_cov, d)) > self._false_alarm_gate
+
+    def _relocated(self, res, z, attrs, R, known_ids, moved: bool) -> StepReport:
+        """End the loss of track (or the watch) with relocation proof ``res``: restart at it if it
+        ``moved`` (``_moved``), then update with this scan associated afresh."""
+        m = len(z)
         if moved:
             self._restart_at(res)
             self._drop_features_born_lost()

@@ -47,10 +47,7 @@ class RelocationSession:
         taken at the estimated ``pose``."""
         if len(z) == 0:
             return
-        x, y, th = pose
-        a = th + z[:, 1]
-        pts = np.stack([x + z[:, 0] * np.cos(a), y + z[:, 0] * np.sin(a)], axis=1)
-        self.scans.append((pts, wrap_half(attrs[:, 0] + th), attrs[:, 1].copy(), np.array(sensor_noise.stack(R, len(z)))))
+        self.scans.append(scan_in_world(z, attrs, R, pose))
         del self.scans[:-self.config.scans]
 
     def clear_scans(self) -> None:
@@ -87,9 +84,9 @@ class RelocationSession:
             res = relocate_known(z, known_association(known_ids, true_ids), self._index, self.config)
         else:
             self.hold(z, attrs, R, ekf.x[:3])
-            z_acc, a_acc, R_acc = self._merged_scans(ekf.x[:3])
+            z_acc, a_acc, R_acc = merge_scans(self.scans, ekf.x[:3], self.config.merge_radius)
             res = relocate(z_acc, a_acc, R_acc, self._index, self.sensor, self.config, rng, prior=ekf.x[:3].copy())
-        if not res.success or self._mostly_archived(res.assoc, ekf.n_features):
+        if not res.success or self.mostly_archived(res.assoc, ekf.n_features):
             return None
         return res
 
@@ -98,29 +95,8 @@ class RelocationSession:
         self._index = None
         self.scans = []
 
-    def _merged_scans(self, pose):
-        """The held scans, newest first, merged (one point per feature within ``merge_radius``) and
-        expressed as [range, bearing] + bar attributes in the robot frame at ``pose``, with each
-        kept observation's noise (collapsed to one (2, 2) when all agree)."""
-        pts = np.vstack([s[0] for s in reversed(self.scans)])
-        noise = np.concatenate([s[3] for s in reversed(self.scans)])
-        ang = np.concatenate([s[1] for s in reversed(self.scans)])
-        length = np.concatenate([s[2] for s in reversed(self.scans)])
-        keep = []
-        for i in range(len(pts)):
-            if all(np.hypot(*(pts[i] - pts[j])) > self.config.merge_radius for j in keep):
-                keep.append(i)
-        keep = np.asarray(keep, dtype=np.intp)
-        x, y, th = pose
-        d = pts[keep] - [x, y]
-        z = np.stack([np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - th)], axis=1)
-        attrs = np.stack([wrap_half(ang[keep] - th), length[keep]], axis=1)
-        # Each observation keeps the noise it was measured with, though it is re-expressed from
-        # another pose: an approximation, as is leaving out the odometry between the held scans.
-        return z, attrs, sensor_noise.checked(noise[keep], len(keep))
-
     @staticmethod
-    def _mostly_archived(assoc, n_live: int) -> bool:
+    def mostly_archived(assoc, n_live: int) -> bool:
         """Whether a proof pairs more archived features (index >= ``n_live``) than live ones."""
         assoc = np.asarray(assoc)
         paired = assoc[assoc >= 0]
@@ -142,3 +118,41 @@ class RelocationSession:
                         np.concatenate([bars.angle, archived[:, 0]]), np.concatenate([bars.angle_var, archived[:, 1]]),
                         np.concatenate([bars.length, archived[:, 2]]), np.concatenate([bars.length_var, archived[:, 3]]),
                         extra_covs=covs + self.config.archive_std**2 * np.eye(2))
+
+
+def scan_in_world(z, attrs, R, pose):
+    """A scan (m, 2) [range, bearing] with bars (m, 2) and noise ``R`` ((2, 2) or (m, 2, 2)) taken
+    at ``pose``, kept for relocation: (world points (m, 2), world bar angles (m,), bar lengths
+    (m,), noise (m, 2, 2))."""
+    x, y, th = pose
+    a = th + z[:, 1]
+    pts = np.stack([x + z[:, 0] * np.cos(a), y + z[:, 0] * np.sin(a)], axis=1)
+    return pts, wrap_half(attrs[:, 0] + th), attrs[:, 1].copy(), np.array(sensor_noise.stack(R, len(z)))
+
+
+def merge_scans(scans, pose, merge_radius: float):
+    """Kept scans (``scan_in_world``), newest first, merged (one point per feature within
+    ``merge_radius``) and expressed as [range, bearing] + bar attributes in the robot frame at
+    ``pose``, with each kept observation's noise (collapsed to one (2, 2) when all agree)."""
+    pts = np.vstack([s[0] for s in reversed(scans)])
+    noise = np.concatenate([s[3] for s in reversed(scans)])
+    ang = np.concatenate([s[1] for s in reversed(scans)])
+    length = np.concatenate([s[2] for s in reversed(scans)])
+    keep = distinct_points(pts, merge_radius)
+    x, y, th = pose
+    d = pts[keep] - [x, y]
+    z = np.stack([np.hypot(d[:, 0], d[:, 1]), wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - th)], axis=1)
+    attrs = np.stack([wrap_half(ang[keep] - th), length[keep]], axis=1)
+    # Each observation keeps the noise it was measured with, though it is re-expressed from
+    # another pose: an approximation, as is leaving out the odometry between the kept scans.
+    return z, attrs, sensor_noise.checked(noise[keep], len(keep))
+
+
+def distinct_points(pts, merge_radius: float) -> np.ndarray:
+    """Indices of ``pts`` (k, 2) kept greedily in order, each farther than ``merge_radius`` from
+    every one kept before it."""
+    keep = []
+    for i in range(len(pts)):
+        if not keep or (np.hypot(*(pts[keep] - pts[i]).T) > merge_radius).all():
+            keep.append(i)
+    return np.asarray(keep, dtype=np.intp)

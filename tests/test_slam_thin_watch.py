@@ -1,0 +1,115 @@
+"""Kidnaps seen through a narrow camera (``slam.thin_watch``): the scans after a thin scan that
+lost every followed feature are proved against the map as it was then, and a proof elsewhere
+relocates the filter; against ground truth on the synthetic loop, with a 68-degree view."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from slam_gym.angles import wrap_angle
+from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
+from slam_gym.slam.config import KidnapConfig
+from slam_gym.slam.relocation_session import distinct_points
+from slam_gym.slam.thin_watch import ThinScanWatch
+from test_slam_synth import SynthWorld, pose_error
+
+FOV = math.radians(68)
+KIDNAP = 400
+
+
+class NarrowWorld(SynthWorld):
+    """The synthetic loop seen through a 68-degree camera: two or three features a scan."""
+
+    def scan(self, pose, pd=None, clutter_rate=None):
+        z, a, ids = super().scan(pose, pd, clutter_rate)
+        keep = np.abs(z[:, 1]) <= FOV / 2
+        return z[keep], a[keep], ids[keep]
+
+
+def _run(seed, watch_scans, kidnap, steps):
+    """Drive the loop with JCBB; with ``kidnap``, set the robot down at step KIDNAP on another
+    mapped part of the loop, at least 2 m away. Returns per step (true pose, report)."""
+    rng = np.random.default_rng(seed)
+    world = NarrowWorld(rng, n_features=60, clutter_rate=0.0)
+    config = FeatureSLAMConfig(sensor=dataclasses.replace(world.sensor_model(), fov=FOV), association="jcbb",
+                               kidnap=KidnapConfig(watch_scans=watch_scans))
+    slam = FeatureSLAM(config, np.random.default_rng(seed + 1000))
+    pose = world.start_pose()
+    slam.reset(pose)
+    krng = np.random.default_rng(seed + 2000)
+    out = []
+    for t in range(1, steps + 1):
+        u_true = world.loop_increment()
+        u, Q = world.odometry(u_true)
+        pose = world.move(pose, u_true)
+        if kidnap and t == KIDNAP:
+            while True:
+                a = krng.uniform(-np.pi, np.pi)
+                to = np.array([world.radius * np.cos(a), world.radius * np.sin(a), wrap_angle(a + np.pi / 2)])
+                if np.hypot(*(to[:2] - pose[:2])) > 2.0:
+                    break
+            pose = to
+        z, attrs, _ = world.scan(pose)
+        out.append((pose.copy(), slam.step(u, Q, z, attrs, world.R)))
+    return out
+
+
+def _position_error(true_pose, report):
+    e = pose_error(true_pose, report.pose)
+    return float(np.hypot(e[0], e[1]))
+
+
+def test_a_kidnap_through_a_narrow_camera_is_relocated_by_the_watch_and_only_by_it():
+    """Six seeds: the scans right after the kidnap pair nothing, the filter maps on from the pose
+    it wrongly believes and, without the watch, never notices (no loss, no relocation, metres
+    off at the end). With it, at least half are relocated within 150 steps, each to within
+    0.5 m of the truth, and none is relocated wrongly."""
+    right = 0
+    for seed in range(6):
+        with_watch = _run(seed, 60, True, 560)
+        without = _run(seed, None, True, 560)
+        assert not any(r.relocalized or r.lost for _, r in without)
+        assert _position_error(*without[-1]) > 2.0
+        relocations = [t for t, (_, r) in enumerate(with_watch, 1) if r.relocalized]
+        assert all(t >= KIDNAP for t in relocations)
+        for t in relocations:
+            assert _position_error(*with_watch[t - 1]) < 0.5, (seed, t)
+        right += bool(relocations) and relocations[0] <= KIDNAP + 150
+    assert right >= 3
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_watch_never_relocates_without_a_kidnap(seed):
+    """Two long laps through the narrow view: many thin scans lose their followed features (a
+    feature leaving the view, a missed detection), and the watch runs after each, but no proof
+    elsewhere ever wins."""
+    out = _run(seed, 60, False, 900)
+    assert not any(r.relocalized for _, r in out)
+    assert _position_error(*out[-1]) < 0.3
+
+
+def test_the_watch_proves_only_when_its_scans_hold_more_distinct_points():
+    """``ready``: enough distinct points (within the merge radius one point), and more than at the
+    last proof; ``expired`` after its length; ``distinct_points`` keeps the first of each cluster."""
+    pts = np.array([[0.0, 0.0], [0.1, 0.0], [1.0, 0.0], [1.05, 0.05], [2.0, 0.0]])
+    assert distinct_points(pts, 0.15).tolist() == [0, 2, 4]
+    watch = ThinScanWatch(length=5, merge_radius=0.15)
+    assert not watch.active
+    watch.start(10, index=None)
+    R = np.diag([1e-4, 1e-4])
+    scan = np.array([[1.0, 0.0], [2.0, 0.0]])
+    watch.add(scan, np.zeros((2, 2)), R, np.zeros(3))
+    assert not watch.ready(3)
+    watch.add(scan + [0.02, 0.0], np.zeros((2, 2)), R, np.zeros(3))  # the same two points again
+    assert not watch.ready(3)
+    watch.add(np.array([[3.0, 0.0]]), np.zeros((1, 2)), R, np.zeros(3))
+    assert watch.ready(3) and not watch.ready(3)  # proved once on these three
+    z, _, _ = watch.merged(np.zeros(3))
+    assert sorted(np.round(z[:, 0], 2).tolist()) == [1.02, 2.02, 3.0]  # newest first
+    assert not watch.expired(14) and watch.expired(15)
+    watch.stop()
+    assert not watch.active and not watch.scans
