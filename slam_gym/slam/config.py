@@ -305,10 +305,12 @@ class KidnapConfig:
         features were followed, the scans of the next this many steps are proved merged against
         the map as it was then, while the filter goes on as usual; a proof away from the
         filter's pose relocates it (``thin_watch``). Needs ``relocation.enabled``. None: no watch.
-    watch_support : the jointly compatible pairings such a proof needs (the watch proves the
-        scans once they hold this many distinct points): more than ``relocation.min_support``,
-        since a few points seen through a narrow camera fit a look-alike place of a regular
-        building as well.
+    watch_support, watch_inlier_fraction : the jointly compatible pairings such a proof needs
+        (the watch proves the scans once they hold this many distinct points), and their share
+        of the points: more than ``relocation.min_support`` and ``min_inlier_fraction``. A few
+        points through a narrow camera fit a look-alike place of a regular building as well, and
+        a wide scan in a place the map has forgotten fits one with part of its points; a robot
+        set down in a mapped place sees mostly mapped features.
     """
 
     min_observations: int = 3
@@ -323,6 +325,7 @@ class KidnapConfig:
     lost_rate: float = 0.1
     watch_scans: int | None = 60
     watch_support: int = 6
+    watch_inlier_fraction: float = 0.8
 
     def __post_init__(self) -> None:
         integer("kidnap.min_observations", self.min_observations, 1)
@@ -343,6 +346,7 @@ class KidnapConfig:
         if self.watch_scans is not None:
             integer("kidnap.watch_scans", self.watch_scans, 1)
         integer("kidnap.watch_support", self.watch_support, 2)
+        number("kidnap.watch_inlier_fraction", self.watch_inlier_fraction, 0.0, 1.0)
 
 
 @dataclass(frozen=True)

@@ -303,8 +303,10 @@ class FeatureSLAM:
         if not watch.ready(need):
             return None
         pose = self.ekf.x[:3].copy()
-        res = relocate(*watch.merged(pose), watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
-        if not res.success or res.support < need or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
+        z_acc, a_acc, R_acc = watch.merged(pose)
+        res = relocate(z_acc, a_acc, R_acc, watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
+        if not res.success or res.support < max(need, self.config.kidnap.watch_inlier_fraction * len(z_acc)) \
+                or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
             return None
         since = watch.since
         watch.stop()
