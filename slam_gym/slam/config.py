@@ -295,9 +295,9 @@ class KidnapConfig:
         log-likelihood ratio of ``lost_rate`` against the learned re-detection rate,
         ``kidnap.KidnapDetector``); a scan is suspicious while it is at least this. None (the
         default): such scans are never suspicious. Through a 68-degree camera this evidence
-        does not yet tell a kidnap from a filter drifting on its own: at 9 it finds 2 of the 12
-        kidnaps of ``benchmarks/cml_stress.py`` within 30 steps (the per-scan test none) and
-        declares 50 losses, with 10 relocations, in its 144 episodes without a kidnap
+        does not yet tell a kidnap from a filter drifting on its own: at 9 it finds 4 of the 12
+        kidnaps of ``benchmarks/cml_stress.py`` within 30 steps (the watch below 2) and
+        declares 52 losses, with 10 relocations, in its 144 episodes without a kidnap
         (``docs/results.md``, the ``thin_evidence`` variant).
     lost_rate : the share of expected features a lost robot re-finds by chance (below 0.2, the
         floor of the learned re-detection rate).
