@@ -13,7 +13,7 @@ import pytest
 from slam_gym.angles import wrap_angle
 from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 from slam_gym.slam.config import KidnapConfig
-from slam_gym.slam.relocation_session import distinct_points
+from slam_gym.slam.relocation_session import distinct_points, merge_scans
 from slam_gym.slam.thin_watch import ThinScanWatch
 from test_slam_synth import SynthWorld, pose_error
 
@@ -83,11 +83,15 @@ def test_a_kidnap_through_a_narrow_camera_is_relocated_by_the_watch_and_only_by_
 
 
 @pytest.mark.parametrize("seed", [0, 3])
-def test_the_watch_never_relocates_without_a_kidnap(seed):
+def test_the_watch_never_relocates_without_a_kidnap(seed, monkeypatch):
     """Two long laps through the narrow view: many thin scans lose their followed features (a
     feature leaving the view, a missed detection), and the watch runs after each, but no proof
     elsewhere ever wins."""
+    starts = []
+    start = ThinScanWatch.start
+    monkeypatch.setattr(ThinScanWatch, "start", lambda self, *a: (starts.append(a[0]), start(self, *a))[1])
     out = _run(seed, 60, False, 900)
+    assert len(starts) >= 5  # the watch did run
     assert not any(r.relocalized for _, r in out)
     assert _position_error(*out[-1]) < 0.3
 
@@ -113,3 +117,5 @@ def test_the_watch_proves_only_when_its_scans_hold_more_distinct_points():
     assert not watch.expired(14) and watch.expired(15)
     watch.stop()
     assert not watch.active and not watch.scans
+    with pytest.raises(ValueError, match="no scans"):
+        merge_scans(watch.scans, np.zeros(3), 0.15)

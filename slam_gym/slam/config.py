@@ -307,7 +307,8 @@ class KidnapConfig:
         filter's pose relocates it (``thin_watch``). Needs ``relocation.enabled``. None: no watch.
     watch_support, watch_inlier_fraction : the jointly compatible pairings such a proof needs
         (the watch proves the scans once they hold this many distinct points), and their share
-        of the points: more than ``relocation.min_support`` and ``min_inlier_fraction``. A few
+        of the points; the proof also meets ``relocation.min_support`` and
+        ``min_inlier_fraction``, so these bind only above them (the defaults are). A few
         points through a narrow camera fit a look-alike place of a regular building as well, and
         a wide scan in a place the map has forgotten fits one with part of its points; a robot
         set down in a mapped place sees mostly mapped features.

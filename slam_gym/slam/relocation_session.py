@@ -134,6 +134,8 @@ def merge_scans(scans, pose, merge_radius: float):
     """Kept scans (``scan_in_world``), newest first, merged (one point per feature within
     ``merge_radius``) and expressed as [range, bearing] + bar attributes in the robot frame at
     ``pose``, with each kept observation's noise (collapsed to one (2, 2) when all agree)."""
+    if not scans:
+        raise ValueError("merge_scans: no scans to merge")
     pts = np.vstack([s[0] for s in reversed(scans)])
     noise = np.concatenate([s[3] for s in reversed(scans)])
     ang = np.concatenate([s[1] for s in reversed(scans)])

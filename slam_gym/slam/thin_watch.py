@@ -13,7 +13,7 @@ proved alongside (``relocation.relocate``). Once they hold enough distinct point
 from the filter's pose that beats it is a kidnap seen through a narrow camera: the filter
 relocates there and removes the features it mapped since the miss. A scan pairing a feature
 mapped before the miss (the filter is where it believes), a proof at the filter's pose, or
-``KidnapConfig.watch_scans`` scans end the watch.
+``KidnapConfig.watch_scans`` steps end the watch.
 """
 
 from __future__ import annotations
@@ -63,7 +63,9 @@ class ThinScanWatch:
 
     def ready(self, need: int) -> bool:
         """Whether the kept scans hold at least ``need`` distinct points, and more than at the
-        last proof (a proof on the same points would say the same)."""
+        last proof (a proof on the same points would say the same). The points are counted
+        oldest first; ``merged`` keeps the newest of each cluster, so its count may differ by
+        one where clusters chain."""
         n = len(self._points)
         if n < need or n <= self._proved_with:
             return False
