@@ -85,7 +85,7 @@ def record(cell: dict, steps: int, directory: str, kidnap_at=()) -> tuple[str, l
     At each step of ``kidnap_at`` the robot is set down in a mapped place: a pose of its own
     route (with its heading, and the plan driver's next waypoint from there) drawn from the steps
     at least ``KIDNAP_AGE`` earlier, ``KIDNAP_DISTANCE`` m or more from where it is, whose scan
-    saw at least two features."""
+    saw at least two features; when none qualifies the step is skipped, with a line on stderr."""
     import gymnasium as gym
 
     import slam_gym  # noqa: F401
@@ -113,6 +113,9 @@ def record(cell: dict, steps: int, directory: str, kidnap_at=()) -> tuple[str, l
                 if index is not None:
                     policy.index = index
                 info = {**info, "true_pose": base.true_pose}  # the plan driver steers on it
+            else:
+                print(f"cml_stress: {name}: no kidnap at step {t}: no pose of the route qualifies "
+                      f"(at least {KIDNAP_AGE} steps old, {KIDNAP_DISTANCE} m away, two features seen)", file=sys.stderr)
         obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
         if info["kidnapped"]:
             kidnapped.append(t)

@@ -30,16 +30,22 @@ class NarrowWorld(SynthWorld):
         return z[keep], a[keep], ids[keep]
 
 
-def _run(seed, watch_scans, kidnap, steps):
-    """Drive the loop with JCBB; with ``kidnap``, set the robot down at step KIDNAP on another
-    mapped part of the loop, at least 2 m away. Returns per step (true pose, report)."""
-    rng = np.random.default_rng(seed)
-    world = NarrowWorld(rng, n_features=60, clutter_rate=0.0)
+def _narrow_slam(seed, watch_scans):
+    """(world, JCBB filter through the 68-degree view, start pose), the filter reset there."""
+    world = NarrowWorld(np.random.default_rng(seed), n_features=60, clutter_rate=0.0)
     config = FeatureSLAMConfig(sensor=dataclasses.replace(world.sensor_model(), fov=FOV), association="jcbb",
                                kidnap=KidnapConfig(watch_scans=watch_scans))
     slam = FeatureSLAM(config, np.random.default_rng(seed + 1000))
     pose = world.start_pose()
     slam.reset(pose)
+    return world, slam, pose
+
+
+def _run(seed, watch_scans, kidnap, steps):
+    """Drive the loop with JCBB; with ``kidnap``, set the robot down at step KIDNAP on another
+    mapped part of the loop, at least 2 m away. Returns per step (true pose, report), the filter
+    and the world."""
+    world, slam, pose = _narrow_slam(seed, watch_scans)
     krng = np.random.default_rng(seed + 2000)
     out = []
     for t in range(1, steps + 1):
@@ -55,7 +61,7 @@ def _run(seed, watch_scans, kidnap, steps):
             pose = to
         z, attrs, _ = world.scan(pose)
         out.append((pose.copy(), slam.step(u, Q, z, attrs, world.R)))
-    return out
+    return out, slam, world
 
 
 def _position_error(true_pose, report):
@@ -70,8 +76,8 @@ def test_a_kidnap_through_a_narrow_camera_is_relocated_by_the_watch_and_only_by_
     0.5 m of the truth, and none is relocated wrongly."""
     right = 0
     for seed in range(6):
-        with_watch = _run(seed, 60, True, 560)
-        without = _run(seed, None, True, 560)
+        with_watch, _, _ = _run(seed, 60, True, 560)
+        without, _, _ = _run(seed, None, True, 560)
         assert not any(r.relocalized or r.lost for _, r in without)
         assert _position_error(*without[-1]) > 2.0
         relocations = [t for t, (_, r) in enumerate(with_watch, 1) if r.relocalized]
@@ -90,7 +96,7 @@ def test_the_watch_never_relocates_without_a_kidnap(seed, monkeypatch):
     starts = []
     start = ThinScanWatch.start
     monkeypatch.setattr(ThinScanWatch, "start", lambda self, *a: (starts.append(a[0]), start(self, *a))[1])
-    out = _run(seed, 60, False, 900)
+    out, _, _ = _run(seed, 60, False, 900)
     assert len(starts) >= 5  # the watch did run
     assert not any(r.relocalized for _, r in out)
     assert _position_error(*out[-1]) < 0.3
@@ -119,3 +125,26 @@ def test_the_watch_proves_only_when_its_scans_hold_more_distinct_points():
     assert not watch.active and not watch.scans
     with pytest.raises(ValueError, match="no scans"):
         merge_scans(watch.scans, np.zeros(3), 0.15)
+
+
+def test_a_thin_miss_on_the_step_a_watch_expires_begins_the_next_watch():
+    """The watch that runs out and the thin miss that would start one fall on the same step:
+    the new watch begins there (the miss is not lost to the old watch's end)."""
+    length = 60
+    out, slam, world = _run(5, length, False, 40)
+    report = out[-1][1]
+    assert report.n_paired >= 1  # features are followed
+    slam.watch.start(slam.t + 1 - length, slam.relocation.map_index(slam.ekf, slam.table.bars))
+    assert slam.watch.expired(slam.t + 1)
+    # Standing still, the camera sees one point where no feature is mapped: a thin scan that
+    # pairs none of the features it followed.
+    means = slam.ekf.feature_means
+    bearings = np.linspace(-FOV / 2, FOV / 2, 41)
+    x, y, th = slam.ekf.x[:3]
+    points = np.stack([x + 2.0 * np.cos(th + bearings), y + 2.0 * np.sin(th + bearings)], axis=1)
+    clear = np.min(np.hypot(*(points[:, None, :] - means[None, :, :]).transpose(2, 0, 1)), axis=1)
+    z = np.array([[2.0, bearings[int(np.argmax(clear))]]])
+    assert clear.max() > 0.5
+    report = slam.step(np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]), z, np.zeros((1, 2)), world.R)
+    assert report.n_paired == 0 and not report.relocalized
+    assert slam.watch.active and slam.watch.since == slam.t

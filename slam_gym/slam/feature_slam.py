@@ -289,15 +289,17 @@ class FeatureSLAM:
         Returns a relocation proof away from the filter's pose (a kidnap), else None."""
         watch, m = self.watch, len(z)
         paired = scan.assoc[scan.assoc >= 0]
+        if watch.active and (self.table.born[paired] < watch.since).any():
+            # a feature mapped before the miss, re-found where the pose says: the pose is right
+            watch.stop()
+            return None
+        if watch.expired(self.t):
+            watch.stop()  # and this scan may begin the next watch
         if not watch.active:
             if m == 0 or len(paired) or scan.refused or self.n_features < 2 or not self.detector.thin(m, n_exp) \
                     or not self._followed(scan).any():
                 return None
             watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars))
-        elif watch.expired(self.t) or (self.table.born[paired] < watch.since).any():
-            # a feature mapped before the miss, re-found where the pose says: the pose is right
-            watch.stop()
-            return None
         watch.add(z, attrs, R, self.ekf.x[:3])
         need = self.config.kidnap.watch_support
         if not watch.ready(need):
@@ -312,7 +314,10 @@ class FeatureSLAM:
         watch.stop()
         if not self._moved(res):
             return None
-        self._suspect_since = since  # the features mapped since the miss go with the wrong pose
+        # The features mapped since the miss go with the wrong pose, and so do those mapped since
+        # the detector's evidence began, if earlier.
+        evidence = self.detector.born_before
+        self._suspect_since = since if evidence is None else min(since, evidence)
         return res
 
     def _lose_track(self) -> None:

@@ -48,6 +48,8 @@ class MapIndex:
     n - k, if ``extra_covs`` ((n - k, 2, 2)) is given, are uncorrelated with everything (the archive
     of forgotten features): only their own 2x2 blocks are stored, so the index costs O(n^2) scalars
     (the pairwise distances ``D`` and their variances ``Dvar``), not a dense (2n)^2 covariance.
+    Those two tables are computed on first use: an index kept in case it is needed (the thin-scan
+    watch's, ``thin_watch``) and never searched costs only the copy of its inputs.
     """
 
     def __init__(self, means, P_ff, bar_angle, bar_angle_var, bar_length, bar_length_var, extra_covs=None):
@@ -65,13 +67,37 @@ class MapIndex:
         ar = np.arange(k)
         self.covs = np.concatenate([P4[ar, :, ar, :], extra])
         self.pos_var = 0.5 * np.trace(self.covs, axis1=1, axis2=2)
-        self.tree = cKDTree(self.means) if n else None
-        self.D, self.Dvar = self._distances(P4) if n else (np.zeros((0, 0)), np.zeros((0, 0)))
+        self._tree = self._D = self._Dvar = None
 
-    def _distances(self, P4):
+    @property
+    def tree(self) -> cKDTree | None:
+        """k-d tree of ``means`` (None for an empty map)."""
+        if self._tree is None and len(self.means):
+            self._tree = cKDTree(self.means)
+        return self._tree
+
+    @property
+    def D(self) -> np.ndarray:
+        """(n, n) distance of every feature pair."""
+        if self._D is None:
+            self._D, self._Dvar = self._distances()
+        return self._D
+
+    @property
+    def Dvar(self) -> np.ndarray:
+        """(n, n) first-order variance of each distance in ``D``."""
+        if self._Dvar is None:
+            self._D, self._Dvar = self._distances()
+        return self._Dvar
+
+    def _distances(self):
         """Distance of every feature pair and its first-order variance u^T (C_j + C_l - C_jl - C_lj) u
         (u the unit vector between them; ``association.point_distance_var``), entry by entry in
         (n, n) arrays: no (n, n, 2, 2) stack of cross blocks is formed."""
+        if not len(self.means):
+            return np.zeros((0, 0)), np.zeros((0, 0))
+        k = self.n_joint
+        P4 = self.P_ff.reshape(k, 2, k, 2)
         d = self.means[None, :, :] - self.means[:, None, :]
         r = np.sqrt(np.maximum(np.einsum("jli,jli->jl", d, d), 1e-18))
         u0, u1 = d[..., 0] / r, d[..., 1] / r
@@ -83,7 +109,6 @@ class MapIndex:
         C = self.covs
         own = quad(C[:, None, 0, 0], C[:, None, 0, 1], C[:, None, 1, 1])
         var = own + own.T  # u is odd in (j, l), so u^T C u is the same for both orders
-        k = self.n_joint
         if k:
             # u^T C_jl u = u^T C_lj u: the cross term counts twice.
             var[:k, :k] -= 2.0 * (uu00[:k, :k] * P4[:, 0, :, 0] + 0.5 * uu01[:k, :k] * (P4[:, 0, :, 1] + P4[:, 1, :, 0])
