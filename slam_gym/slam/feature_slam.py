@@ -255,9 +255,9 @@ class FeatureSLAM:
                 if second is not None:
                     scan, n_exp, n_hit = second
                     suspicious = False
-            elif not suspicious and c.kidnap.recovery_sigma is not None and scan.near is not None \
-                    and _left_beside(scan).any() and self.detector.thin(m, n_exp):
-                # An observation left beside a feature it was not paired with: with the features followed
+            elif not suspicious and c.kidnap.recovery_sigma is not None and scan.between_gates is not None \
+                    and scan.between_gates.any() and self.detector.thin(m, n_exp):
+                # An observation beside a feature it could not pair: with the features followed
                 # from the last scan missed, the turn reading may be off by more than the gate.
                 # Only on a thin scan: one the detector would judge keeps its own verdict.
                 second = self._missed_second_look(scan, z, attrs, R, known_ids, noise)
@@ -383,15 +383,14 @@ class FeatureSLAM:
         """The second look (``_second_look``) at a thin scan (``KidnapDetector.thin``) that is not
         suspicious, when it missed at least half of the features followed
         (``kidnap_evidence.followed_features``: paired in the last scan and still in view, or
-        expected) and an observation was left unpaired beside one of those missed (between its
-        gates, or inside its individual gate but out of the joint test, ``_left_beside``): kept
+        expected) and an observation fell between the gates of one of those missed: kept
         (widened covariance and all) if it re-finds more of the followed features, else None. A
         turn reading a few SD off moves a feature seen one step ago just outside its individual
         gate; through a narrow camera the one or two features in view are then lost together,
         and the filter would map them again from the drifting pose."""
         unpaired = np.ones(self.n_features, bool)
         unpaired[scan.assoc[scan.assoc >= 0]] = False
-        beside = scan.near[_left_beside(scan)][:, unpaired].any(axis=0)
+        beside = scan.near[scan.between_gates][:, unpaired].any(axis=0)
         if not beside.any():
             return None
         followed = self._followed(scan)
@@ -727,10 +726,3 @@ def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     elif association == "known":
         raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
     return u, Q, z, attrs, R, known_ids
-
-
-def _left_beside(scan: ScanAssociation) -> np.ndarray:
-    """(m,) bool: the observations left unpaired inside some feature's new-feature gate, whether
-    between the gates or individually compatible and left out by the joint test (a turn reading a
-    few SD off pushes a whole narrow scan past the joint gate before its individual gates)."""
-    return (scan.assoc < 0) & scan.near.any(axis=1)
