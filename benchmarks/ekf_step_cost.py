@@ -135,8 +135,9 @@ def bench_association_and_relocation(sizes, reps):
             row[assoc] = med_time(lambda: associate_scan(ekf, bars, z, a, R, assoc, GateConfig(), sensor), reps)
             m = len(z)
         P_ff = np.kron(np.eye(n), np.diag([0.02**2, 0.02**2]))
-        t_idx = med_time(lambda: MapIndex(means, P_ff, angle, np.full(n, 1e-4), length, np.full(n, 1e-4)), max(3, reps // 5))
-        index = MapIndex(means, P_ff, angle, np.full(n, 1e-4), length, np.full(n, 1e-4))
+        t_idx = med_time(lambda: built_index(means, P_ff, angle, np.full(n, 1e-4), length, np.full(n, 1e-4)),
+                         max(3, reps // 5))
+        index = built_index(means, P_ff, angle, np.full(n, 1e-4), length, np.full(n, 1e-4))
         out = []
         for bars in ((0.05, 0.02), (1.0, 0.3)):
             sensor = SensorModel(*bars, 0.05, max_range)  # the filter's gates and proof settings
@@ -159,9 +160,16 @@ def bench_association_and_relocation(sizes, reps):
     _, means, angle, length = world(rng, live + archived)
     P_live = np.kron(np.eye(live), np.diag([0.02**2, 0.02**2]))
     extra = np.tile(np.diag([0.03**2, 0.03**2]), (archived, 1, 1))
-    t_arch = med_time(lambda: MapIndex(means, P_live, angle, np.full(live + archived, 1e-4), length,
-                                       np.full(live + archived, 1e-4), extra_covs=extra), max(3, reps // 5))
+    t_arch = med_time(lambda: built_index(means, P_live, angle, np.full(live + archived, 1e-4), length,
+                                          np.full(live + archived, 1e-4), extra_covs=extra), max(3, reps // 5))
     print(f"index over {live} live + {archived} archived features: {1e3 * t_arch:.1f} ms")
+
+
+def built_index(*args, **kwargs) -> MapIndex:
+    """A ``MapIndex`` with the tables a search uses built (it computes them on first use)."""
+    index = MapIndex(*args, **kwargs)
+    index.D, index.tree  # noqa: B018 (built here, so that their cost is the index's)
+    return index
 
 
 def main():
