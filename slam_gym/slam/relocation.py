@@ -17,6 +17,7 @@ the situation is ambiguous and the search continues on later scans).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -67,30 +68,24 @@ class MapIndex:
         ar = np.arange(k)
         self.covs = np.concatenate([P4[ar, :, ar, :], extra])
         self.pos_var = 0.5 * np.trace(self.covs, axis1=1, axis2=2)
-        self._tree = self._D = self._Dvar = None
 
-    @property
+    @cached_property
     def tree(self) -> cKDTree | None:
         """k-d tree of ``means`` (None for an empty map)."""
-        if self._tree is None and len(self.means):
-            self._tree = cKDTree(self.means)
-        return self._tree
+        return cKDTree(self.means) if len(self.means) else None
 
     @property
     def D(self) -> np.ndarray:
         """(n, n) distance of every feature pair."""
-        if self._D is None:
-            self._D, self._Dvar = self._distances()
-        return self._D
+        return self._pair_tables[0]
 
     @property
     def Dvar(self) -> np.ndarray:
         """(n, n) first-order variance of each distance in ``D``."""
-        if self._Dvar is None:
-            self._D, self._Dvar = self._distances()
-        return self._Dvar
+        return self._pair_tables[1]
 
-    def _distances(self):
+    @cached_property
+    def _pair_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Distance of every feature pair and its first-order variance u^T (C_j + C_l - C_jl - C_lj) u
         (u the unit vector between them; ``association.point_distance_var``), entry by entry in
         (n, n) arrays: no (n, n, 2, 2) stack of cross blocks is formed."""

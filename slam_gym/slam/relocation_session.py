@@ -150,11 +150,12 @@ def merge_scans(scans, pose, merge_radius: float):
     return z, attrs, sensor_noise.checked(noise[keep], len(keep))
 
 
-def distinct_points(pts, merge_radius: float) -> np.ndarray:
+def distinct_points(pts, merge_radius: float, distinct: int = 0) -> np.ndarray:
     """Indices of ``pts`` (k, 2) kept greedily in order, each farther than ``merge_radius`` from
-    every one kept before it."""
-    keep = []
-    for i in range(len(pts)):
+    every one kept before it. ``distinct``: the first this many are known to be kept already
+    (the result of an earlier call), so only the points after them are tested."""
+    keep = list(range(distinct))
+    for i in range(distinct, len(pts)):
         if not keep or (np.hypot(*(pts[keep] - pts[i]).T) > merge_radius).all():
             keep.append(i)
     return np.asarray(keep, dtype=np.intp)

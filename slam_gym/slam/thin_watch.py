@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from .relocation import MapIndex
-from .relocation_session import merge_scans, scan_in_world
+from .relocation_session import distinct_points, merge_scans, scan_in_world
 
 
 class ThinScanWatch:
@@ -58,11 +58,9 @@ class ThinScanWatch:
         if len(z):
             scan = scan_in_world(z, attrs, R, pose)
             self.scans.append(scan)
-            # The kept points are distinct already: only the new ones need testing against them
-            # (the same greedy result as ``distinct_points`` over all of them).
-            for p in scan[0]:
-                if not len(self._points) or (np.hypot(*(self._points - p).T) > self.merge_radius).all():
-                    self._points = np.vstack([self._points, p])
+            # The kept points are distinct already: only the new ones are tested against them.
+            points = np.vstack([self._points, scan[0]])
+            self._points = points[distinct_points(points, self.merge_radius, distinct=len(self._points))]
 
     def ready(self, need: int) -> bool:
         """Whether the kept scans hold at least ``need`` distinct points, and more than at the
