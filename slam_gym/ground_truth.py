@@ -56,14 +56,14 @@ class FeatureTruth:
         ``true_ids`` (m,); returns the number of its pairings that were false (an observation of one
         true feature, or clutter, paired with a feature created from another)."""
         handles = report.observation_handles
-        new = np.flatnonzero(report.new_feature)
+        new = report.new_feature.nonzero()[0]
         if len(new):
             top = int(handles[new].max())
             if top >= len(self._origin):
                 grown = max(top + 1, 2 * len(self._origin))
                 self._origin = np.concatenate([self._origin, np.full(grown - len(self._origin), -2, np.intp)])
             self._origin[handles[new]] = true_ids[new]
-        paired = np.flatnonzero(report.associations >= 0)
+        paired = (report.associations >= 0).nonzero()[0]
         ids = np.asarray(true_ids)[paired]
         origin = self._origin[handles[paired]]
         if self._landmark is not None:

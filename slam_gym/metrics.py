@@ -22,7 +22,7 @@ def nees(error: np.ndarray, covariance: np.ndarray) -> float:
     """Normalised estimation error squared e^T P^-1 e (Bar-Shalom et al. 2001, sec. 5.4): chi-square
     with dim(e) degrees of freedom when the SLAM is consistent. 0.0 when the covariance is zero
     (an oracle or a start pose) or singular, or when the value is not finite."""
-    if not covariance.any():
+    if not np.count_nonzero(covariance):
         return 0.0
     # LAPACK's general solve (what np.linalg.solve calls) without numpy's wrapper overhead.
     _, _, x, singular = _dgesv(covariance, error)
@@ -44,7 +44,7 @@ def map_rmse(positions: np.ndarray, true_positions: np.ndarray) -> float:
     """RMS distance (m) between estimated and true positions (n, 2) over the rows with a true
     position (NaN rows: features born from clutter); 0.0 when there is none."""
     mapped = np.isfinite(true_positions[:, 0])
-    if not mapped.any():
+    if not np.count_nonzero(mapped):
         return 0.0
     diff = positions[mapped] - true_positions[mapped]
     return math.sqrt(float(np.vdot(diff, diff)) / len(diff))

@@ -443,7 +443,7 @@ class ScoutSLAMEnv(gym.Env):
             raise ValueError(f"action must be two numbers [left, right], got {action!r}") from None
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) [left, right wheel speed], got shape {a.shape}")
-        if not np.isfinite(a).all():
+        if not (math.isfinite(a[0]) and math.isfinite(a[1])):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's wrapper costs more than the work
 

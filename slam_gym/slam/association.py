@@ -135,7 +135,11 @@ def is_one_to_one(compatible) -> bool:
     """Whether every observation (row) has at most one allowed feature and every feature (column)
     at most one allowed observation: then no choice of feature is left, only which to pair."""
     compatible = np.asarray(compatible, bool)
-    return compatible.size > 0 and compatible.sum(axis=1).max() <= 1 and compatible.sum(axis=0).max() <= 1
+    if compatible.size == 0:
+        return False
+    # at most one per row and column: as many allowed pairs as rows, and as columns, with any
+    n = np.count_nonzero(compatible)
+    return n == np.count_nonzero(compatible.any(axis=1)) and n == np.count_nonzero(compatible.any(axis=0))
 
 
 @lru_cache(maxsize=256)

@@ -47,7 +47,7 @@ class DuplicateMerger:
         (index, index) pairs to merge now, each index at most once."""
         if len(means) < 2 or len(assoc) == 0:
             return []
-        multi = np.flatnonzero(np.count_nonzero(near, axis=1) >= 2)
+        multi = (near.sum(axis=1) >= 2).nonzero()[0]
         if len(multi) == 0:  # most scans: every observation falls near one feature at most
             return []
         paired = np.zeros(len(means), bool)

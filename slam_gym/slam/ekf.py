@@ -94,13 +94,13 @@ class PreparedUpdate:
     @property
     def log_det_S(self) -> float:
         """log det of the innovation covariance S (from its inverse Cholesky factor)."""
-        return -2.0 * float(np.log(np.abs(np.diag(self.Linv))).sum())
+        return -2.0 * float(np.log(np.abs(self.Linv.diagonal())).sum())
 
     @property
     def prefix_d2(self) -> np.ndarray:
         """(k,) joint Mahalanobis distance of the first 1, 2, ..., k observations."""
         v2 = self.v * self.v
-        return np.cumsum(v2[0::2] + v2[1::2])
+        return (v2[0::2] + v2[1::2]).cumsum()
 
 
 class FeatureEKF:

@@ -256,7 +256,7 @@ class FeatureSLAM:
                     scan, n_exp, n_hit = second
                     suspicious = False
             elif not suspicious and c.kidnap.recovery_sigma is not None and scan.between_gates is not None \
-                    and scan.between_gates.any() and self.detector.thin(m, n_exp):
+                    and np.count_nonzero(scan.between_gates) and self.detector.thin(m, n_exp):
                 # An observation beside a feature it could not pair: with the features followed
                 # from the last scan missed, the turn reading may be off by more than the gate.
                 # Only on a thin scan: one the detector would judge keeps its own verdict.
@@ -363,7 +363,7 @@ class FeatureSLAM:
             followed = kidnap_evidence.counted(
                 kidnap_evidence.followed_features(self.table, self.sensor, zhat, self.t, expected, born_before),
                 scan.assoc)
-        return self.detector.suspicious(m, n_exp, n_hit, int((scan.assoc >= 0).sum()), followed), n_exp, n_hit
+        return self.detector.suspicious(m, n_exp, n_hit, np.count_nonzero(scan.assoc >= 0), followed), n_exp, n_hit
 
     def _second_look(self, z, attrs, R, known_ids, noise):
         """Associate a suspicious scan again with this step's process noise ``noise`` (3x3) widened to
@@ -534,7 +534,7 @@ class FeatureSLAM:
     # ------------------------------------------------------------------ map maintenance
     def _after_update(self, assoc, z, attrs):
         """Bar filters, freshness and misses of the features this scan paired."""
-        paired = np.flatnonzero(assoc >= 0)
+        paired = (assoc >= 0).nonzero()[0]
         if len(paired) == 0:
             return
         idx = assoc[paired]
@@ -595,7 +595,7 @@ class FeatureSLAM:
                                                None if pred is None else (pred[0][idx], pred[1][idx], pred[2][idx]))
         nis = self.ekf.update(idx, z[paired], sensor_noise.rows(R, paired), prepared=prepared)
         self._after_update(assoc, z, attrs)
-        n_paired = int(paired.sum())
+        n_paired = np.count_nonzero(paired)
         if n_paired >= 2 and self.slip is not None and self._motion is not None:
             prior, predicted = self._motion
             w = predicted[:2] - prior[:2]
@@ -615,14 +615,14 @@ class FeatureSLAM:
         c = self.config
         table = self.table
         tentative = table.memory.n_seen == 1  # misses only ever decide about these
-        if c.association == "known" or not tentative.any():
+        if c.association == "known" or not np.count_nonzero(tentative):
             return assoc, 0
         hit = np.zeros(self.n_features, bool)
         hit[assoc[paired]] = True
         if count_misses:
             table.misses[features_in_view(self.ekf, self.sensor) & ~hit & tentative] += 1
         stale = (table.misses >= c.clutter.max_misses) | (self.t - table.memory.last_seen > c.clutter.max_age)
-        bad = np.flatnonzero(tentative & stale)
+        bad = (tentative & stale).nonzero()[0]
         if len(bad) == 0:
             return assoc, 0
         _, remap = self._remove(bad)
@@ -633,8 +633,8 @@ class FeatureSLAM:
         conditioned), forgetting (and archiving) stale ones to make room at the memory limit."""
         c = self.config
         m = len(z)
-        new_obs = np.flatnonzero(candidates)
-        new_obs = new_obs[np.argsort(z[new_obs, 0], kind="stable")]
+        new_obs = candidates.nonzero()[0]
+        new_obs = new_obs[z[new_obs, 0].argsort(kind="stable")]
         forgotten = np.zeros(0, dtype=np.int64)
         new_mask = np.zeros(m, bool)
         created = None
@@ -675,7 +675,7 @@ class FeatureSLAM:
             relocalized=bool(relocalized), lost=bool(self.lost if lost is None else lost),
             kidnap_suspected=bool(kidnap_suspected), n_forgotten=len(forgotten), forgotten_handles=forgotten,
             n_rejected=int(n_rejected), nis=float(nis),
-            n_paired=int((assoc >= 0).sum() if n_paired is None else n_paired),
+            n_paired=int(np.count_nonzero(assoc >= 0) if n_paired is None else n_paired),
             n_candidates=0 if self.candidates is None else len(self.candidates), n_merged=self._merged)
 
 

@@ -48,4 +48,4 @@ def counted(features, assoc) -> tuple[int, int]:
     """(how many ``features`` (n,) bool there are, how many of them ``assoc`` (m,) paired)."""
     hit = np.zeros(len(features), bool)
     hit[assoc[assoc >= 0]] = True
-    return int(features.sum()), int((features & hit).sum())
+    return np.count_nonzero(features), np.count_nonzero(features & hit)

@@ -29,7 +29,7 @@ def ambiguous_observations(scan: ScanAssociation, n_features: int):
     paired = assoc >= 0
     ambiguous = scan.between_gates & ~paired
     distinct = np.zeros(len(assoc), bool)
-    if ambiguous.any():
+    if np.count_nonzero(ambiguous):
         unpaired_features = np.ones(n_features, bool)
         unpaired_features[assoc[paired]] = False
         distinct[ambiguous] = ~(scan.near[ambiguous][:, unpaired_features]).any(axis=1)
@@ -48,7 +48,7 @@ def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: Feature
     kept = np.zeros(len(z), bool) if ambiguous is None else ambiguous.copy()
     if delayed:
         kept |= new
-    if len(cands) == 0 and not kept.any():
+    if len(cands) == 0 and not np.count_nonzero(kept):
         return np.zeros(len(z), bool) if delayed else new  # most scans
     pose, pose_cov = ekf.x[:3], ekf.P[:3, :3]
     idx = assoc[assoc >= 0]
@@ -59,13 +59,13 @@ def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: Feature
     if delayed:
         telling |= new
         needed[new] = new_sightings
-    if kept.any():
+    if np.count_nonzero(kept):
         pts, covs = placed_points(pose, pose_cov, z[kept], sensor_noise.rows(R, kept))
     else:
         pts, covs = np.zeros((0, 2)), np.zeros((0, 2, 2))
     in_view = points_in_view(pose, cands.points, sensor)
     out = np.zeros(len(z), bool) if delayed else new.copy()
-    out[np.flatnonzero(kept)[cands.observe(pts, covs, telling[kept], needed[kept], step, gate, in_view)]] = True
+    out[kept.nonzero()[0][cands.observe(pts, covs, telling[kept], needed[kept], step, gate, in_view)]] = True
     return out
 
 

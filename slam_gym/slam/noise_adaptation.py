@@ -52,6 +52,13 @@ def innovation_scale(median: float, gate: float, low: float = 1e-3, high: float 
     return math.exp(0.5 * (lo + hi))
 
 
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of a fresh 1-d array of finite values (the same value; sorted in place)."""
+    values.sort()
+    h = len(values) // 2
+    return float(values[h]) if len(values) % 2 else float((values[h - 1] + values[h]) / 2.0)
+
+
 class SensorNoiseScale:
     """The factor lambda (variance) by which the filter scales the sensor noise it is given.
 
@@ -87,11 +94,18 @@ class SensorNoiseScale:
         self._n += int(counted.sum())
         if self._n < self.config.window:
             return
-        k = innovation_scale(float(np.median(np.concatenate(self._d2))), self.gate)
-        share = float(np.median(np.concatenate(self._shares)))
+        median = _median(np.concatenate(self._d2))
+        share = _median(np.concatenate(self._shares))
         self._d2, self._shares, self._n = [], [], 0
         c = self.config
-        side = 1 if k >= c.trigger else -1 if (k <= 1.0 / c.trigger and self.scale > 1.0) else 0
+        # m(k) grows with k, so k can reach the trigger only if the median about reaches
+        # m(trigger) (or k fall to 1 / trigger only if it is about m(1 / trigger) or less): most
+        # estimates are settled without solving for k (a bisection of 60 steps).
+        slack = 1e-9 * self.gate
+        up = median >= truncated_median(c.trigger, self.gate) - slack
+        down = self.scale > 1.0 and median <= truncated_median(1.0 / c.trigger, self.gate) + slack
+        k = innovation_scale(median, self.gate) if up or down else 1.0
+        side = 1 if up and k >= c.trigger else -1 if (down and k <= 1.0 / c.trigger) else 0
         if side and self._last is not None and side == self._last[0]:
             # Two estimates in a row agree (a few pairings of one wall contact do not move it).
             # S = A + lambda R grew by k; with A right, lambda R grew by 1 + (k - 1) / share.

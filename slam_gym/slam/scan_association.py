@@ -70,7 +70,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     det_r = r00 * r11 - r01 * r01  # a float, or (m, 1) with one R per observation
     ic_ok = d2 <= chi2_threshold(gates.individual_confidence, 2)
     # The bar test only where the point test passes (a few features of the map).
-    gated = np.flatnonzero(ic_ok.any(axis=0))
+    gated = ic_ok.any(axis=0).nonzero()[0]
     compatible = np.zeros_like(ic_ok)
     if len(gated):
         compatible[:, gated] = ic_ok[:, gated] & unary_test(
@@ -86,12 +86,13 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
                                *_pairing_statistics(assoc, d2, det, det_r))
     near = d2 <= chi2_threshold(gates.new_feature_confidence, 2)
     may_be_new = ~near.any(axis=1)
-    between = ~may_be_new & ~compatible.any(axis=1)
+    pairable = compatible.any(axis=1)
+    between = ~may_be_new & ~pairable
     assoc = np.full(m, -1, dtype=np.intp)
-    cand = np.flatnonzero(compatible.any(axis=0))
+    cand = compatible.any(axis=0).nonzero()[0]
     if len(cand) == 0:
         return ScanAssociation(assoc, may_be_new, pred, None, between, near)
-    rows = np.flatnonzero(compatible.any(axis=1))
+    rows = pairable.nonzero()[0]
     sub = compatible[rows][:, cand]
     if association == "nn":
         a = nearest_neighbour(d2[rows][:, cand], sub)
@@ -106,7 +107,7 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
                                               (zhat[feats], Hr[feats], Hf[feats]))
             except np.linalg.LinAlgError:
                 prepared = None
-            if prepared is not None and (prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))).all():
+            if prepared is not None and np.count_nonzero(prepared.prefix_d2 <= joint_gates(gates.joint_confidence, len(rows))) == len(rows):
                 if _by_chance(prepared.log_det_S, rows, gates, sensor, clutter_shares,
                               sensor_noise.at_pairings(det, rows, feats)):
                     return ScanAssociation(assoc, may_be_new, pred, None, between, near, refused=True)
@@ -174,7 +175,7 @@ def _pairing_statistics(assoc, d2, det_s, det_r) -> tuple[np.ndarray, np.ndarray
     """Per pairing of ``assoc`` (m,): its individual distance (from ``d2`` (m, n)) and
     det(R) / det(S) (``det_s`` (n,) or (m, n), ``det_r`` a float or (m, 1):
     ``sensor_noise.at_pairings``)."""
-    obs = np.flatnonzero(assoc >= 0)
+    obs = (assoc >= 0).nonzero()[0]
     feats = assoc[obs]
     share = sensor_noise.at_pairings(det_r, obs, feats) / sensor_noise.at_pairings(det_s, obs, feats)
     return d2[obs, feats], share
