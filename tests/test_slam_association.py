@@ -9,7 +9,8 @@ from scipy.stats import chi2
 
 from references import exhaustive_jc
 from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, individual_d2, individual_test,
-                                       joint_d2, known_association, nearest_neighbour, point_distance_var, unary_test)
+                                       is_one_to_one, joint_d2, known_association, nearest_neighbour, point_distance_var,
+                                       unary_test)
 from slam_gym.slam.jcbb import jcbb
 from slam_gym.slam.ekf import FeatureEKF
 from slam_gym.angles import wrap_angle
@@ -330,3 +331,19 @@ def test_the_joint_gate_of_two_pairings_is_what_chance_must_fit():
     one = np.linalg.slogdet(ekf.predicted_covariance([0]) + R_SIM)[1]
     joint = np.linalg.slogdet(ekf.predicted_covariance([0, 1]) + np.kron(np.eye(2), R_SIM))[1]
     assert chance_fits(one, 1, density, 0.95) > 0.02 > chance_fits(joint, 2, density, 0.95)
+
+
+def test_is_one_to_one_is_at_most_one_allowed_pair_per_row_and_per_column():
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(3000):
+        shape = tuple(rng.integers(0, 5, 2))
+        c = rng.random(shape) < rng.uniform(0.05, 0.5)
+        expected = c.size > 0 and c.sum(axis=1).max() <= 1 and c.sum(axis=0).max() <= 1
+        assert is_one_to_one(c) == expected, c
+        seen.add(bool(expected))
+    assert seen == {True, False}
+    # empty rows and columns do not count against it
+    assert is_one_to_one(np.array([[False, True, False], [False, False, False], [True, False, False]]))
+    assert not is_one_to_one(np.array([[True, True], [False, False]]))
+    assert not is_one_to_one(np.zeros((0, 3), bool))

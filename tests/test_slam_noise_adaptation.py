@@ -107,3 +107,51 @@ def test_bad_noise_settings_are_value_errors():
                            ({"windows": 5}, "windows")):
         with pytest.raises(ValueError, match=name):
             FeatureSLAMConfig.from_dict({"noise": settings})
+
+
+class _AlwaysSolved(SensorNoiseScale):
+    """The estimator with k solved for at every estimate (``innovation_scale``), the reference the
+    shortcut of ``SensorNoiseScale.observe`` (solving only near the trigger) must equal."""
+
+    def observe(self, d2, noise_share):
+        if self.config.window is None or d2 is None or len(d2) == 0:
+            return
+        noise_share = np.asarray(noise_share, dtype=float)
+        counted = noise_share >= self.config.min_noise_share
+        self._d2.append(np.asarray(d2, dtype=float)[counted])
+        self._shares.append(noise_share[counted])
+        self._n += int(counted.sum())
+        if self._n < self.config.window:
+            return
+        k = innovation_scale(float(np.median(np.concatenate(self._d2))), self.gate)
+        share = float(np.median(np.concatenate(self._shares)))
+        self._d2, self._shares, self._n = [], [], 0
+        c = self.config
+        side = 1 if k >= c.trigger else -1 if (k <= 1.0 / c.trigger and self.scale > 1.0) else 0
+        if side and self._last is not None and side == self._last[0]:
+            k_s = math.sqrt(k * self._last[1])
+            step = math.sqrt(max(1.0 + (k_s - 1.0) / max(share, 1e-3), 1e-6))
+            self.scale = float(np.clip(self.scale * step, 1.0, c.max_scale))
+            self._last = None
+        else:
+            self._last = (side, k) if side else None
+
+
+@pytest.mark.parametrize("trigger", [1.2, 1.5, 3.0, 2000.0])
+def test_the_scale_equals_the_estimator_that_solves_for_k_every_window(trigger):
+    # the distances drift up and back down, so the scale rises, holds and estimates fall below 1 / trigger
+    config = NoiseAdaptationConfig(window=20, trigger=trigger)
+    fast, reference = SensorNoiseScale(config, 0.99), _AlwaysSolved(config, 0.99)
+    rng = np.random.default_rng(1)
+    scales = []
+    for t in range(4000):
+        true_scale = 1.0 + 5.0 * math.sin(math.pi * t / 4000) ** 2
+        d2 = true_scale / fast.scale * rng.chisquare(2, 4)
+        d2 = d2[d2 <= GATE]
+        share = rng.uniform(0.1, 1.0, len(d2))
+        fast.observe(d2, share)
+        reference.observe(d2, share)
+        assert fast.scale == reference.scale and fast._last == reference._last
+        scales.append(fast.scale)
+    if trigger < 2000.0:
+        assert max(scales) > 2.0 and scales[-1] < max(scales)  # it rose and came down again

@@ -137,7 +137,7 @@ def is_one_to_one(compatible) -> bool:
     compatible = np.asarray(compatible, bool)
     if compatible.size == 0:
         return False
-    # at most one per row and column: as many allowed pairs as rows, and as columns, with any
+    # at most one allowed pair per row and per column: as many pairs as rows with one, and as columns
     n = np.count_nonzero(compatible)
     return n == np.count_nonzero(compatible.any(axis=1)) and n == np.count_nonzero(compatible.any(axis=0))
 
