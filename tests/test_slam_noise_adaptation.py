@@ -11,7 +11,7 @@ from slam_gym.ground_truth import FeatureTruth
 from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 from slam_gym.slam.association import chi2_threshold
 from slam_gym.slam.config import NoiseAdaptationConfig
-from slam_gym.slam.noise_adaptation import SensorNoiseScale, innovation_scale, truncated_median
+from slam_gym.slam.noise_adaptation import SensorNoiseScale, _median, innovation_scale, truncated_median
 
 from test_slam_synth import SynthWorld, run_loop
 
@@ -111,30 +111,12 @@ def test_bad_noise_settings_are_value_errors():
 
 class _AlwaysSolved(SensorNoiseScale):
     """The estimator with k solved for at every estimate (``innovation_scale``), the reference the
-    shortcut of ``SensorNoiseScale.observe`` (solving only near the trigger) must equal."""
+    shortcut of ``SensorNoiseScale._side`` (solving only near the trigger) must equal."""
 
-    def observe(self, d2, noise_share):
-        if self.config.window is None or d2 is None or len(d2) == 0:
-            return
-        noise_share = np.asarray(noise_share, dtype=float)
-        counted = noise_share >= self.config.min_noise_share
-        self._d2.append(np.asarray(d2, dtype=float)[counted])
-        self._shares.append(noise_share[counted])
-        self._n += int(counted.sum())
-        if self._n < self.config.window:
-            return
-        k = innovation_scale(float(np.median(np.concatenate(self._d2))), self.gate)
-        share = float(np.median(np.concatenate(self._shares)))
-        self._d2, self._shares, self._n = [], [], 0
-        c = self.config
+    def _side(self, median):
+        k, c = innovation_scale(median, self.gate), self.config
         side = 1 if k >= c.trigger else -1 if (k <= 1.0 / c.trigger and self.scale > 1.0) else 0
-        if side and self._last is not None and side == self._last[0]:
-            k_s = math.sqrt(k * self._last[1])
-            step = math.sqrt(max(1.0 + (k_s - 1.0) / max(share, 1e-3), 1e-6))
-            self.scale = float(np.clip(self.scale * step, 1.0, c.max_scale))
-            self._last = None
-        else:
-            self._last = (side, k) if side else None
+        return side, k if side else 1.0
 
 
 @pytest.mark.parametrize("trigger", [1.2, 1.5, 3.0, 2000.0])
@@ -155,3 +137,10 @@ def test_the_scale_equals_the_estimator_that_solves_for_k_every_window(trigger):
         scales.append(fast.scale)
     if trigger < 2000.0:
         assert max(scales) > 2.0 and scales[-1] < max(scales)  # it rose and came down again
+
+
+def test_the_window_median_is_numpys():
+    rng = np.random.default_rng(2)
+    for n in range(1, 60):
+        values = rng.chisquare(2, n)
+        assert _median(values.copy()) == np.median(values)

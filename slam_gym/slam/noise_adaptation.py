@@ -98,14 +98,7 @@ class SensorNoiseScale:
         share = _median(np.concatenate(self._shares))
         self._d2, self._shares, self._n = [], [], 0
         c = self.config
-        # m(k) grows with k, so k can reach the trigger only if the median about reaches
-        # m(trigger) (or k fall to 1 / trigger only if it is about m(1 / trigger) or less): most
-        # estimates are settled without solving for k (a bisection of 60 steps).
-        slack = 1e-9 * self.gate
-        up = median >= truncated_median(c.trigger, self.gate) - slack
-        down = self.scale > 1.0 and median <= truncated_median(1.0 / c.trigger, self.gate) + slack
-        k = innovation_scale(median, self.gate) if up or down else 1.0
-        side = 1 if up and k >= c.trigger else -1 if (down and k <= 1.0 / c.trigger) else 0
+        side, k = self._side(median)
         if side and self._last is not None and side == self._last[0]:
             # Two estimates in a row agree (a few pairings of one wall contact do not move it).
             # S = A + lambda R grew by k; with A right, lambda R grew by 1 + (k - 1) / share.
@@ -116,3 +109,19 @@ class SensorNoiseScale:
             self._last = None
         else:
             self._last = (side, k) if side else None
+
+    def _side(self, median: float) -> tuple[int, float]:
+        """(1 if the window's k = ``innovation_scale(median)`` is at least the trigger, -1 if at
+        most 1 / trigger while lambda > 1, else 0; k, or 1.0 where the side is 0)."""
+        c = self.config
+        # m(k) grows with k, so k can reach the trigger only if the median about reaches
+        # m(trigger) (or k fall to 1 / trigger only if it is about m(1 / trigger) or less): most
+        # estimates are settled without solving for k (a bisection of 60 steps).
+        slack = 1e-9 * self.gate
+        up = median >= truncated_median(c.trigger, self.gate) - slack
+        down = self.scale > 1.0 and median <= truncated_median(1.0 / c.trigger, self.gate) + slack
+        if not (up or down):
+            return 0, 1.0
+        k = innovation_scale(median, self.gate)
+        side = 1 if up and k >= c.trigger else -1 if (down and k <= 1.0 / c.trigger) else 0
+        return side, k if side else 1.0
