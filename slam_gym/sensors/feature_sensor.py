@@ -109,10 +109,11 @@ class FeatureSensor:
         cfg = self.config
         delta = self.features.positions - pose[:2]
         rng_true = np.hypot(delta[:, 0], delta[:, 1])
-        bearing_true = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - pose[2])
-        candidates = np.flatnonzero(
-            (rng_true < cfg.max_range) & (np.abs(bearing_true) <= math.radians(cfg.fov_deg) / 2 + 1e-12)
-        )
+        # Bearings only of the features in range (a few of the building's hundreds).
+        in_range = (rng_true < cfg.max_range).nonzero()[0]
+        bearing_true = np.empty(len(rng_true))
+        bearing_true[in_range] = wrap_angle(np.arctan2(delta[in_range, 1], delta[in_range, 0]) - pose[2])
+        candidates = in_range[np.abs(bearing_true[in_range]) <= math.radians(cfg.fov_deg) / 2 + 1e-12]
         visible = self._line_of_sight(pose, candidates, rng_true)
         ids = visible[rng.random(len(visible)) < cfg.detection_probability]
         sig_a, sig_l = cfg.bar_sigmas
