@@ -267,6 +267,66 @@ def test_merge_features_is_the_exact_constraint_update():
     np.testing.assert_allclose(ekf.P, P_ref[np.ix_(keep, keep)], atol=1e-12)
 
 
+# Eight point landmarks around a robot standing still, the filter told half the sensor's noise SD.
+RING = (np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], axis=1)
+        * np.array([2.0, 2.5, 1.5, 2.2, 1.2, 1.8, 2.4, 1.6])[:, None])
+R_TRUE = np.diag([0.03**2, 0.02**2])
+
+
+def _told_half_the_noise(seed: int, no_scale_at_birth: bool = False, steps: int = 300):
+    slam = _filter()
+    if no_scale_at_birth:  # every feature's birth recorded under the scale the filter has now
+        add = slam.table.add
+        slam.table.add = lambda *a, **k: add(*a[:7], noise_scale=np.inf)
+    rng = np.random.default_rng(seed)
+    counts = []
+    for _ in range(steps):
+        z = range_bearing(np.zeros(3), RING) + rng.multivariate_normal(np.zeros(2), R_TRUE, len(RING))
+        counts.append(slam.step(np.zeros(3), Q_STILL, z, None, R_TRUE / 4).n_features)
+    return slam, counts
+
+
+@pytest.mark.parametrize("seed", [0, 2, 5])
+def test_duplicates_born_under_a_noise_since_found_too_small_are_merged(seed):
+    """Told R / 4, the filter's new-feature gate is half as wide as the scatter of the sightings:
+    the first scans start second features beside true ones, and the scans then split between the
+    two, which stay about 1.6 SD apart while their joint covariance shrinks with every sighting,
+    so the filter's own test of their difference refuses them ever more firmly. Once the noise
+    scale has grown, a pair with a feature born under the smaller scale is tested at the
+    scan's present scatter and the pairing gate: merged, one feature per landmark."""
+    slam, counts = _told_half_the_noise(seed)
+    assert max(counts) > len(RING)  # duplicates were mapped
+    assert counts[-1] == len(RING) and slam.merger.n_merged > 0
+    means = slam.ekf.feature_means
+    assert np.linalg.norm(means[:, None] - RING[None], axis=2).min(axis=0).max() < 0.05
+    assert slam.noise.scale > 2.5  # learnt towards the true 4
+    _, without = _told_half_the_noise(seed, no_scale_at_birth=True)
+    assert without[-1] > len(RING)
+
+
+def test_merger_tests_a_feature_born_under_a_smaller_noise_at_the_scans_scatter():
+    """A pair 2.8 cm apart with a joint SD of 2 mm fails the filter's own test of their
+    difference; with one of them born under a noise since scaled up, the test adds the scatter
+    of the observation near both (SD 1 cm) and uses the pairing gate: chi-square 7.5, above the
+    merge gate (6.0 at 95%), below the pairing gate (9.2 at 99%)."""
+    means = np.array([[2.0, 0.0], [2.028, 0.0]])
+    P = np.zeros((7, 7))
+    P[3:5, 3:5] = P[5:7, 5:7] = np.eye(2) * 0.002**2 / 2
+    handles = np.array([1, 2])
+    view = lambda: np.ones(2, bool)  # noqa: E731
+    one = np.array([[True, True]])
+    scatter = lambda: np.eye(2)[None] * 0.01**2  # noqa: E731
+    strict = DuplicateMerger(MergeConfig(scans=1), pairing_confidence=0.99)
+    assert strict.observe(means, P, handles, np.array([0]), one, view) == []
+    assert strict.observe(means, P, handles, np.array([0]), one, view, np.array([False, False]), scatter) == []
+    loose = DuplicateMerger(MergeConfig(scans=1), pairing_confidence=0.99)
+    assert loose.observe(means, P, handles, np.array([0]), one, view, np.array([False, True]), scatter) == [(0, 1)]
+    # Beyond the pairing gate of that scatter (chi-square 34.6): not one landmark.
+    far = np.array([[2.0, 0.0], [2.06, 0.0]])
+    assert DuplicateMerger(MergeConfig(scans=1)).observe(far, P, handles, np.array([0]), one, view,
+                                                         np.array([True, True]), scatter) == []
+
+
 def test_merger_needs_its_scans_of_evidence_and_a_single_observation_near_both():
     m = DuplicateMerger(MergeConfig(scans=2, radius=0.3, confidence=0.95))
     means = np.array([[2.0, 0.0], [2.01, 0.0], [2.5, 0.0]])

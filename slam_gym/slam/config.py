@@ -210,7 +210,11 @@ class MergeConfig:
     difference is consistent with zero, says they may be one; ``scans`` such scans merge them
     (the estimate is conditioned on their difference being zero and the less often seen one
     removed; the other keeps its bar). One scan pairing both with two different observations
-    proves them distinct: never merged.
+    proves them distinct: never merged. A pair with a feature born while the learnt sensor-noise
+    scale (``NoiseAdaptationConfig``) was smaller than now is tested against their joint
+    covariance plus the scan observation's scatter at the pairing gate
+    (``GateConfig.individual_confidence``), since the scans of one landmark split between such a
+    duplicate and its twin and hold them apart (``duplicates`` module).
 
     Parameters
     ----------

@@ -153,7 +153,7 @@ class FeatureSLAM:
         # Ground-truth ids settle what these two decide from evidence: not used with "known".
         by_evidence = c.association != "known"
         self.candidates = CandidateList(c.candidates) if by_evidence and c.candidates.sightings is not None else None
-        self.merger = DuplicateMerger(c.merge) if by_evidence and c.merge.scans is not None else None
+        self.merger = DuplicateMerger(c.merge, c.gates.individual_confidence) if by_evidence and c.merge.scans is not None else None
         self._pair_gate = float(chi2_threshold(c.gates.individual_confidence, 2))
         self._merged = 0  # duplicates merged this step
         self._suspect_since = None  # ``KidnapDetector.born_before`` when the robot was last lost
@@ -566,7 +566,7 @@ class FeatureSLAM:
         nis, n_paired = self._update(z, attrs, R, scan)
         if self.merger is not None:
             assoc, self._merged = map_maintenance.merge_duplicates(self.merger, self.ekf, self.table, self.sensor,
-                                                                   assoc, scan.near)
+                                                                   assoc, scan.near, z, R, self.noise.scale)
         assoc, n_rejected = self._drop_clutter(assoc, paired, count_misses=not scan.refused)
         new = ~paired & scan.may_be_new
         if self.candidates is not None:
@@ -652,7 +652,7 @@ class FeatureSLAM:
                 created[new_obs] = self.ekf.add_features(z[new_obs], sensor_noise.rows(R, new_obs))
                 # Ground-truth ids are kept only for the known-id baseline, never used otherwise.
                 true_ids = known_ids[new_obs] if c.association == "known" else np.full(len(new_obs), -1)
-                self.table.add(*bars, true_ids, self.t, self.rng)
+                self.table.add(*bars, true_ids, self.t, self.rng, self.noise.scale)
                 new_mask[new_obs] = True
         return self._report(assoc, new_mask, nis=nis, forgotten=forgotten, n_rejected=n_rejected, created=created,
                             n_paired=n_paired)

@@ -70,15 +70,24 @@ def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: Feature
 
 
 def merge_duplicates(merger: DuplicateMerger, ekf: FeatureEKF, table: FeatureTable, sensor: SensorModel, assoc,
-                     near) -> tuple[np.ndarray, int]:
+                     near, z, R, noise_scale: float) -> tuple[np.ndarray, int]:
     """Merge the feature pairs the scans show to be one landmark; the more often seen feature
     stays, with the other's sightings, visits and age (and its permanence, if it had one).
-    ``near``: the scan's (m, n) new-feature gates (None: no evidence). Returns ``assoc``
-    remapped to the indices after the merges, and how many were merged."""
+    ``near``: the scan's (m, n) new-feature gates (None: no evidence); ``z`` (m, 2) and ``R`` the
+    scan and its noise as the filter scales it now (``noise_scale``): a feature born while that
+    scale was smaller is tested at the scan's resolution too (``DuplicateMerger.observe``).
+    Returns ``assoc`` remapped to the indices after the merges, and how many were merged."""
     if near is None or len(assoc) == 0:
         return assoc, 0
+    undersized = table.noise_scale < noise_scale
+    scatter = None
+    if np.count_nonzero(undersized):
+        def scatter():
+            return placed_points(ekf.x[:3], np.zeros((3, 3)), z, R)[1]
+    else:
+        undersized = None
     merges = merger.observe(ekf.feature_means, ekf.P, table.handles, assoc, near,
-                            lambda: features_in_view(ekf, sensor))
+                            lambda: features_in_view(ekf, sensor), undersized, scatter)
     merger.forget(table.handles)
     if not merges:
         return assoc, 0
