@@ -45,7 +45,8 @@ class DuplicateMerger:
         self.distinct: set[tuple[int, int]] = set()
         self.n_merged = 0
 
-    def observe(self, means, P, handles, assoc, near, in_view, undersized=None, scatter=None) -> list[tuple[int, int]]:
+    def observe(self, means, P, handles, assoc, near, in_view, undersized=None,
+                scatter=None) -> list[tuple[int, int]]:
         """One trusted scan's evidence. ``means`` (n, 2) and the state covariance ``P`` (3 + 2n
         square, pose first) of the features, ``handles`` (n,), the scan's ``assoc`` (m,) (feature
         index or -1), ``near`` (m, n) (observation inside the feature's new-feature gate) and
@@ -62,7 +63,9 @@ class DuplicateMerger:
         against the joint covariance plus the scatter of the observation near both (``scatter``,
         a callable giving (m, 2, 2) world covariances of the scan's observations from the
         estimated pose), at the pairing gate (``pairing_confidence``, the association's
-        individual gate): the scan's observation could be paired with either. Returns the (index, index) pairs to merge now, each index at most once."""
+        individual gate): the scan's observation could be paired with either.
+
+        Returns the (index, index) pairs to merge now, each index at most once."""
         if len(means) < 2 or len(assoc) == 0:
             return []
         multi = (near.sum(axis=1) >= 2).nonzero()[0]

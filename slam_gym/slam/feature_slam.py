@@ -153,9 +153,11 @@ class FeatureSLAM:
         # Ground-truth ids settle what these two decide from evidence: not used with "known".
         by_evidence = c.association != "known"
         self.candidates = CandidateList(c.candidates) if by_evidence and c.candidates.sightings is not None else None
-        self.merger = DuplicateMerger(c.merge, c.gates.individual_confidence) if by_evidence and c.merge.scans is not None else None
+        self.merger = (DuplicateMerger(c.merge, c.gates.individual_confidence)
+                       if by_evidence and c.merge.scans is not None else None)
         self._pair_gate = float(chi2_threshold(c.gates.individual_confidence, 2))
         self._merged = 0  # duplicates merged this step
+        self._r_scale = 1.0  # the noise scale of the step's R (set by step)
         self._suspect_since = None  # ``KidnapDetector.born_before`` when the robot was last lost
         self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         self._contacts = _NO_CONTACT  # the bumper's contact directions at the end of the last step
@@ -204,6 +206,7 @@ class FeatureSLAM:
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
         R = self.noise.scaled(R)
+        self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
         self.t += 1
         self._scan_size += (len(z) - self._scan_size) / min(self.t, _SCAN_SIZE_MEMORY)
         self._merged = 0
@@ -566,7 +569,7 @@ class FeatureSLAM:
         nis, n_paired = self._update(z, attrs, R, scan)
         if self.merger is not None:
             assoc, self._merged = map_maintenance.merge_duplicates(self.merger, self.ekf, self.table, self.sensor,
-                                                                   assoc, scan.near, z, R, self.noise.scale)
+                                                                   assoc, scan.near, z, R, self._r_scale)
         assoc, n_rejected = self._drop_clutter(assoc, paired, count_misses=not scan.refused)
         new = ~paired & scan.may_be_new
         if self.candidates is not None:
@@ -652,7 +655,7 @@ class FeatureSLAM:
                 created[new_obs] = self.ekf.add_features(z[new_obs], sensor_noise.rows(R, new_obs))
                 # Ground-truth ids are kept only for the known-id baseline, never used otherwise.
                 true_ids = known_ids[new_obs] if c.association == "known" else np.full(len(new_obs), -1)
-                self.table.add(*bars, true_ids, self.t, self.rng, self.noise.scale)
+                self.table.add(*bars, true_ids, self.t, self.rng, self._r_scale)
                 new_mask[new_obs] = True
         return self._report(assoc, new_mask, nis=nis, forgotten=forgotten, n_rejected=n_rejected, created=created,
                             n_paired=n_paired)

@@ -74,8 +74,8 @@ def merge_duplicates(merger: DuplicateMerger, ekf: FeatureEKF, table: FeatureTab
     """Merge the feature pairs the scans show to be one landmark; the more often seen feature
     stays, with the other's sightings, visits and age (and its permanence, if it had one).
     ``near``: the scan's (m, n) new-feature gates (None: no evidence); ``z`` (m, 2) and ``R`` the
-    scan and its noise as the filter scales it now (``noise_scale``): a feature born while that
-    scale was smaller is tested at the scan's resolution too (``DuplicateMerger.observe``).
+    scan and its noise as the filter scaled it for this step (by ``noise_scale``): a feature born
+    under a smaller scale is tested at the scan's scatter too (``DuplicateMerger.observe``).
     Returns ``assoc`` remapped to the indices after the merges, and how many were merged."""
     if near is None or len(assoc) == 0:
         return assoc, 0
@@ -100,6 +100,7 @@ def merge_duplicates(merger: DuplicateMerger, ekf: FeatureEKF, table: FeatureTab
         memory.n_visits[keep] = max(memory.n_visits[keep], memory.n_visits[drop])
         memory.has_freshness[keep] &= memory.has_freshness[drop]
         table.born[keep] = min(table.born[keep], table.born[drop])
+        table.noise_scale[keep] = min(table.noise_scale[keep], table.noise_scale[drop])
         table.misses[keep] = 0
         target[drop] = keep
     # One pair at a time in the filter (each conditions the state the next one sees); a
