@@ -274,7 +274,11 @@ R_TRUE = np.diag([0.03**2, 0.02**2])
 
 
 def _told_half_the_noise(seed: int, no_scale_at_birth: bool = False, steps: int = 300):
-    slam = _filter()
+    return _told_half_the_noise_with(seed, {}, no_scale_at_birth, steps)
+
+
+def _told_half_the_noise_with(seed: int, groups: dict, no_scale_at_birth: bool = False, steps: int = 300):
+    slam = _filter(**groups)
     if no_scale_at_birth:  # every feature's birth recorded under the scale the filter has now
         add = slam.table.add
         slam.table.add = lambda *a, **k: add(*a[:7], noise_scale=np.inf)
@@ -291,10 +295,11 @@ def test_duplicates_born_under_a_noise_since_found_too_small_are_merged():
     the first scans start second features beside true ones, and the scans then split between the
     two, which stay about 1.6 SD apart while their joint covariance shrinks with every sighting,
     so the filter's own test of their difference refuses them ever more firmly. Once the noise
-    scale has grown, a pair with a feature born under the smaller scale is tested at the
-    scan's present scatter and the pairing gate: merged, one feature per landmark (in 5 of these
-    6 seeds; in the sixth a ninth feature lies beyond the pairing gate), where without that test
-    the duplicates stay in all six."""
+    scale has more than doubled (``MergeConfig.noise_growth``), a pair with a feature born under
+    the smaller scale is tested at the scan's present scatter and the pairing gate: merged, one
+    feature per landmark, in 4 of these 6 seeds (in one a ninth feature lies beyond the pairing
+    gate; in another the duplicates hold the learnt scale at 1.9, below the growth that lets the
+    test act), where without that test the duplicates stay in all six."""
     one_per_landmark, kept_duplicates = 0, 0
     for seed in range(6):
         slam, counts = _told_half_the_noise(seed)
@@ -303,10 +308,18 @@ def test_duplicates_born_under_a_noise_since_found_too_small_are_merged():
             one_per_landmark += 1
             means = slam.ekf.feature_means
             assert np.linalg.norm(means[:, None] - RING[None], axis=2).min(axis=0).max() < 0.05
-        assert slam.noise.scale > 2.5  # learnt towards the true 4
+            assert slam.merger.n_merged > 0
         _, without = _told_half_the_noise(seed, no_scale_at_birth=True)
         kept_duplicates += without[-1] > len(RING)
-    assert one_per_landmark >= 5 and kept_duplicates == 6
+    assert one_per_landmark >= 4 and kept_duplicates == 6
+
+
+def test_a_scale_that_grew_less_than_noise_growth_leaves_the_merge_test_as_it_is():
+    """With ``noise_growth`` above the scale the filter learns, nothing is tested at the scan's
+    scatter: the duplicates stay, as with no birth scale recorded."""
+    slam, counts = _told_half_the_noise_with(0, {"merge": {"noise_growth": 16.0}})
+    _, without = _told_half_the_noise(0, no_scale_at_birth=True)
+    assert slam.noise.scale < 16.0 and counts == without
 
 
 def test_merger_tests_a_feature_born_under_a_smaller_noise_at_the_scans_scatter():
@@ -363,6 +376,7 @@ def test_merger_needs_its_scans_of_evidence_and_a_single_observation_near_both()
     ("candidates", "max_age", 0), ("candidates", "max_misses", 0), ("candidates", "capacity", 0),
     ("candidates", "clutter_share", 0.0),
     ("merge", "radius", -1.0), ("merge", "scans", 0), ("merge", "confidence", 1.0),
+    ("merge", "noise_growth", 0.5),
     ("kidnap", "evidence_threshold", 0.0), ("kidnap", "lost_rate", 0.2), ("kidnap", "lost_rate", 0.0)])
 def test_bad_settings_name_the_field(group, field, bad):
     with pytest.raises(ValueError, match=f"{group}.{field}"):

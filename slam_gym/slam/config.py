@@ -211,26 +211,35 @@ class MergeConfig:
     (the estimate is conditioned on their difference being zero and the less often seen one
     removed; the other keeps its bar). One scan pairing both with two different observations
     proves them distinct: never merged. A pair with a feature born while the learnt sensor-noise
-    scale (``NoiseAdaptationConfig``) was smaller than now is tested against their joint
-    covariance plus the scan observation's scatter at the pairing gate
-    (``GateConfig.individual_confidence``), since the scans of one landmark split between such a
-    duplicate and its twin and hold them apart (``duplicates`` module).
+    scale (``NoiseAdaptationConfig``) was less than 1 / ``noise_growth`` of the present one is
+    tested against their joint covariance plus the scan observation's scatter at the pairing
+    gate (``GateConfig.individual_confidence``), since the scans of one landmark split between
+    such a duplicate and its twin and hold them apart (``duplicates`` module).
 
     Parameters
     ----------
     scans : scans of evidence that merge two features; None: no merging.
     radius : only features closer than this (m) are compared.
     confidence : chi-square confidence (2 dof) of the test that their difference is zero.
+    noise_growth : its pairs are tested at the scan's scatter once the noise scale has grown
+        more than this many times since a feature's birth (>= 1; None: never). At 2, a
+        sighting just beyond the new-feature gate at birth (chi-square 23.0 at 99.999%) lies
+        at 11.5 under the present noise, and such births came about once in 300 sightings of a
+        landmark (once in 10^5 as the gate intends); a smaller rise, such as a few windows of
+        wrong pairings under ``association="nn"``, leaves the map's test as it is.
     """
 
     scans: int | None = 3
     radius: float = 0.3
     confidence: float = 0.95
+    noise_growth: float | None = 2.0
 
     def __post_init__(self) -> None:
         optional_integer("merge.scans", self.scans, 1)
         number("merge.radius", self.radius, 0.0, low_open=True)
         number("merge.confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
+        if self.noise_growth is not None:
+            number("merge.noise_growth", self.noise_growth, 1.0)
 
 
 @dataclass(frozen=True)

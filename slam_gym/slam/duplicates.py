@@ -19,9 +19,10 @@ scans (its new-feature gate is narrower than the sightings' scatter), and the sc
 between the two: each converges to the mean of its share of the sightings, about 1.6 sighting
 SDs apart, while the joint covariance of their difference shrinks with every sighting, so the
 test above refuses them ever more firmly. Once the noise scale has grown
-(``noise_adaptation.SensorNoiseScale``), a pair with a feature born under a smaller scale is
-tested against the joint covariance plus the scatter of the scan's observation at the pairing
-gate instead: one landmark if that observation could be paired with either.
+(``noise_adaptation.SensorNoiseScale``) more than ``MergeConfig.noise_growth`` times since a
+feature's birth, a pair with that feature is tested against the joint covariance plus the
+scatter of the scan's observation at the pairing gate instead: one landmark if that
+observation could be paired with either.
 
 Features are named by their stable handles here, so the evidence survives index changes.
 """
@@ -56,14 +57,15 @@ class DuplicateMerger:
         them or left it out as ambiguous), both are in view, and their difference is consistent
         with zero; two observations of the scan paired with them prove them two.
         ``undersized`` (n,) bool (None: none): features initialised under a sensor noise smaller
-        than the one the filter now assumes. The scans that re-see such a feature's landmark can
-        split between it and a duplicate born beside it, each estimate converging to the mean of
-        its share of the observations, about 1.6 observation SDs apart, with a joint covariance
-        that shrinks with every sighting; so for a pair with one, their difference is tested
-        against the joint covariance plus the scatter of the observation near both (``scatter``,
-        a callable giving (m, 2, 2) world covariances of the scan's observations from the
-        estimated pose), at the pairing gate (``pairing_confidence``, the association's
-        individual gate): the scan's observation could be paired with either.
+        than the one the filter now assumes (``MergeConfig.noise_growth``). The scans that re-see
+        such a feature's landmark can split between it and a duplicate born beside it, each
+        estimate converging to the mean of its share of the observations, about 1.6 observation
+        SDs apart, with a joint covariance that shrinks with every sighting; so for a pair with
+        one, their difference is tested against the joint covariance plus the scatter of the
+        observation near both (``scatter``, a callable giving (m, 2, 2) world covariances of the
+        scan's observations from the estimated pose), at the pairing gate
+        (``pairing_confidence``, the association's individual gate): the scan's observation could
+        be paired with either.
 
         Returns the (index, index) pairs to merge now, each index at most once."""
         if len(means) < 2 or len(assoc) == 0:

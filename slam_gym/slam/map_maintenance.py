@@ -75,13 +75,15 @@ def merge_duplicates(merger: DuplicateMerger, ekf: FeatureEKF, table: FeatureTab
     stays, with the other's sightings, visits and age (and its permanence, if it had one).
     ``near``: the scan's (m, n) new-feature gates (None: no evidence); ``z`` (m, 2) and ``R`` the
     scan and its noise as the filter scaled it for this step (by ``noise_scale``): a feature born
-    under a smaller scale is tested at the scan's scatter too (``DuplicateMerger.observe``).
+    under a scale more than ``MergeConfig.noise_growth`` times smaller is tested at the scan's
+    scatter too (``DuplicateMerger.observe``).
     Returns ``assoc`` remapped to the indices after the merges, and how many were merged."""
     if near is None or len(assoc) == 0:
         return assoc, 0
-    undersized = table.noise_scale < noise_scale
+    growth = merger.config.noise_growth
+    undersized = None if growth is None else table.noise_scale * growth < noise_scale
     scatter = None
-    if np.count_nonzero(undersized):
+    if undersized is not None and np.count_nonzero(undersized):
         def scatter():
             return placed_points(ekf.x[:3], np.zeros((3, 3)), z, R)[1]
     else:
