@@ -210,8 +210,8 @@ class MergeConfig:
     difference is consistent with zero, says they may be one; ``scans`` such scans merge them
     (the estimate is conditioned on their difference being zero and the less often seen one
     removed; the other keeps its bar). One scan pairing both with two different observations
-    proves them distinct: never merged. A pair with a feature born while the learnt sensor-noise
-    scale (``NoiseAdaptationConfig``) was less than 1 / ``noise_growth`` of the present one is
+    proves them distinct: never merged. A pair with a feature born under a learnt sensor-noise
+    scale (``NoiseAdaptationConfig``) less than 1 / ``noise_growth`` of the present one is
     tested against their joint covariance plus the scan observation's scatter at the pairing
     gate (``GateConfig.individual_confidence``), since the scans of one landmark split between
     such a duplicate and its twin and hold them apart (``duplicates`` module).
@@ -224,7 +224,7 @@ class MergeConfig:
     noise_growth : its pairs are tested at the scan's scatter once the noise scale has grown
         more than this many times since a feature's birth (>= 1; None: never). At 2, a
         sighting just beyond the new-feature gate at birth (chi-square 23.0 at 99.999%) lies
-        at 11.5 under the present noise, and such births came about once in 300 sightings of a
+        at 11.5 under the present noise, and such births come about once in 300 sightings of a
         landmark (once in 10^5 as the gate intends); a smaller rise, such as a few windows of
         wrong pairings under ``association="nn"``, leaves the map's test as it is.
     """
