@@ -81,13 +81,13 @@ def merge_duplicates(merger: DuplicateMerger, ekf: FeatureEKF, table: FeatureTab
     if near is None or len(assoc) == 0:
         return assoc, 0
     growth = merger.config.noise_growth
-    undersized = None if growth is None else table.noise_scale * growth < noise_scale
-    scatter = None
-    if undersized is not None and np.count_nonzero(undersized):
+    undersized = scatter = None
+    # Birth scales are at least 1 (the scale never falls below it): on most steps none can qualify.
+    if growth is not None and noise_scale > growth:
+        undersized = table.noise_scale * growth < noise_scale
+
         def scatter():
             return placed_points(ekf.x[:3], np.zeros((3, 3)), z, R)[1]
-    else:
-        undersized = None
     merges = merger.observe(ekf.feature_means, ekf.P, table.handles, assoc, near,
                             lambda: features_in_view(ekf, sensor), undersized, scatter)
     merger.forget(table.handles)
