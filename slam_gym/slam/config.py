@@ -99,6 +99,13 @@ class GateConfig:
         times likelier clutter than the sensor's density says (of a landmark's detections, about
         one in this many follows a scan that missed it: it entered the view, or was not
         detected). None: every observation gets the sensor's density.
+    split_heading_sd : a heading SD (rad) beyond which a scan is associated at a split of the
+        prior into components along the heading, each with half this SD (``heading_split``: one
+        or two sightings under a heading that uncertain have a curved posterior that one
+        linearisation gets wrong); the dominant pairing hypothesis (``split_dominance`` of the
+        posterior weight) collapses the prior to its components before the ordinary
+        association, and a scan no hypothesis dominates neither updates nor maps. None: never.
+    split_dominance : that share, in (0.5, 1).
     """
 
     individual_confidence: float = 0.99
@@ -108,6 +115,8 @@ class GateConfig:
     max_nodes: int = 5_000
     chance_limit: float | None = 0.02
     new_detection_odds: float | None = 10.0
+    split_heading_sd: float | None = None
+    split_dominance: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("individual_confidence", "joint_confidence", "new_feature_confidence"):
@@ -119,6 +128,9 @@ class GateConfig:
             number("gates.chance_limit", self.chance_limit, 0.0, low_open=True)
         if self.new_detection_odds is not None:
             number("gates.new_detection_odds", self.new_detection_odds, 1.0)
+        if self.split_heading_sd is not None:
+            number("gates.split_heading_sd", self.split_heading_sd, 0.0, math.pi, low_open=True)
+        number("gates.split_dominance", self.split_dominance, 0.5, 1.0, low_open=True, high_open=True)
 
 
 @dataclass(frozen=True)

@@ -106,6 +106,7 @@ from .report import StepReport
 from .scan_association import ScanAssociation, associate_scan, features_in_view
 from .slip import SlipMonitor, bumped_covariance, contact_increment
 from .thin_watch import ThinScanWatch
+from .heading_split import split_heading
 from . import sensor_noise
 
 # A relocation proof within this confidence region of the dead-reckoned pose (both uncertainties)
@@ -228,6 +229,9 @@ class FeatureSLAM:
         m = len(z)
         if self.lost:
             return self._try_relocate(z, attrs, R, known_ids)
+        if m and self.n_features and self._heading_too_uncertain() and not self._split_heading(z, attrs, R, known_ids):
+            # pairings at some heading, none dominant: neither an update nor a feature placed from there
+            return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool))
         if m == 0 and self.n_features and c.relocation.enabled and c.kidnap.evidence_threshold is not None:
             # An empty scan while features are followed is thin-scan evidence too.
             empty = ScanAssociation(np.zeros(0, dtype=np.intp), np.zeros(0, bool),
@@ -329,6 +333,48 @@ class FeatureSLAM:
         self.relocation.begin()
         if self.watch is not None:
             self.watch.stop()
+
+    def _heading_too_uncertain(self) -> bool:
+        limit = self.config.gates.split_heading_sd
+        return limit is not None and self.config.association != "known" and self.ekf.P[2, 2] > limit * limit
+
+    def _split_heading(self, z, attrs, R, known_ids) -> bool:
+        """Collapse the prior to the dominant pairing hypothesis of a heading split
+        (``heading_split``, ``GateConfig.split_heading_sd``). False when hypotheses pair
+        observations but none dominates."""
+        c = self.config
+        sensor = self.sensor
+        paired_somewhere = False
+
+        def associate(component):
+            nonlocal paired_somewhere
+            scan = associate_scan(component, self.table.bars, z, attrs, R, c.association, c.gates, sensor,
+                                  known_ids, self.table.true_ids, self._clutter_shares)
+            paired_somewhere |= bool((scan.assoc >= 0).any())
+            return scan.assoc
+
+        confirmed = self.table.memory.n_seen >= 2
+        log_hit, log_miss = math.log(self.detector.rate), math.log(1.0 - self.detector.rate)
+
+        def log_likelihood(component, assoc):
+            # the pairings' density and detections, and the confirmed features in view it misses
+            paired = assoc >= 0
+            missed = features_in_view(component, sensor) & confirmed
+            missed[assoc[paired]] = False
+            score = int(missed.sum()) * log_miss
+            if not paired.any():
+                return score
+            prepared = component.prepare_update(assoc[paired], z[paired], sensor_noise.rows(R, paired))
+            k = int(paired.sum())
+            return score + k * log_hit - 0.5 * (float(prepared.v @ prepared.v) + prepared.log_det_S
+                                                + 2 * k * math.log(2.0 * math.pi))
+
+        split = split_heading(self.ekf, 0.5 * c.gates.split_heading_sd, c.gates.split_dominance,
+                              -math.log(sensor.max_range * sensor.fov), associate, log_likelihood)
+        if split is None:
+            return not paired_somewhere
+        self.ekf.x, self.ekf.P = split
+        return True
 
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:
         c = self.config

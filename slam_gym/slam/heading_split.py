@@ -1,0 +1,86 @@
+"""Association under a heading too uncertain for one linearisation: the prior split into a
+Gaussian sum along the heading (Alspach & Sorenson, "Nonlinear Bayesian estimation using Gaussian
+sum approximations", IEEE TAC 17(4), 1972; the heading-partitioned prior of Kwok, Fox & Meila's
+and of Durrant-Whyte's multi-hypothesis localisation).
+
+After a long blind stretch (a wall pushed through a narrow camera) the heading SD can reach
+0.5-1 rad. A range-bearing sighting then has a curved posterior (the robot anywhere on an arc
+around the feature, its heading tied to where), and an EKF update linearised at the prior mean
+moves the position the wrong way and collapses the covariance, while the gates, wide in bearing,
+let a look-alike pair. Here the prior is split into components along the heading: component k
+is the prior conditioned on a heading pseudo-reading ``theta_k`` with variance ``r``, chosen so that
+each component's heading SD is ``component_sd`` (linearisation holds there):
+
+    K = P e / (P_tt + r),   x_k = x + K (theta_k - theta),   P_c = P - K e^T P   (the same for all k),
+    weight w_k ~ N(theta_k; theta, P_tt + r).
+
+The scan is associated at every component; a component's likelihood is its pairings' joint
+Gaussian density times the clutter density ``rho`` for each unpaired observation. When one pairing
+hypothesis holds at least ``dominance`` of the posterior weight, the prior is collapsed to the
+moment-matched sum of that hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on
+which the ordinary association and update then run with a heading SD near ``component_sd``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from .ekf import FeatureEKF
+
+# Components reach this many prior SD either side of the mean (at most half a turn).
+SPAN_SD = 3.0
+
+
+def heading_components(ekf: FeatureEKF, component_sd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(offsets d_k (K,) of the component means along ``gain``, log prior weights (K,), gain (N,),
+    component covariance P_c (N, N)) of the heading split (module docstring)."""
+    P = ekf.P
+    ptt = float(P[2, 2])
+    c2 = component_sd * component_sd
+    r = c2 * ptt / (ptt - c2)  # the pseudo-reading's variance leaving c2 in each component
+    sd = math.sqrt(ptt)
+    half = min(SPAN_SD * sd, math.pi)
+    n = int(math.ceil(half / (2.0 * component_sd)))
+    offsets = np.linspace(-half, half, 2 * n + 1)  # spacing at most 2 component SD
+    log_w = -0.5 * offsets * offsets / (ptt + r)
+    gain = P[:, 2] / (ptt + r)
+    Pc = P - np.outer(gain, P[2])
+    return offsets, log_w, gain, 0.5 * (Pc + Pc.T)
+
+
+def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_clutter_density: float,
+                  associate: Callable[[FeatureEKF], np.ndarray],
+                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The collapsed prior (x (N,), P (N, N)) of the dominant pairing hypothesis, or None when no
+    hypothesis pairing anything holds ``dominance`` of the posterior weight.
+
+    ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
+    ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
+    likelihood of the pairing (its pairings' Gaussian density, detections and misses). Each unpaired observation adds
+    ``log_clutter_density`` (per unit of the observation space). ``ekf`` is not changed."""
+    offsets, log_w, gain, Pc = heading_components(ekf, component_sd)
+    comp = FeatureEKF.__new__(FeatureEKF)
+    comp.__dict__.update(ekf.__dict__)
+    comp.P = Pc
+    hypotheses, scores = [], np.empty(len(offsets))
+    for k, d in enumerate(offsets):
+        comp.x = ekf.x + gain * d
+        assoc = associate(comp)
+        paired = assoc >= 0
+        scores[k] = log_w[k] + log_likelihood(comp, assoc) + int((~paired).sum()) * log_clutter_density
+        hypotheses.append(tuple(assoc.tolist()))
+    post = np.exp(scores - scores.max())
+    post /= post.sum()
+    best = hypotheses[int(np.argmax(scores))]
+    mine = np.array([h == best for h in hypotheses])
+    if max(best, default=-1) < 0 or post[mine].sum() < dominance:
+        return None
+    w = post[mine] / post[mine].sum()
+    mean_d = float(w @ offsets[mine])
+    var_d = float(w @ (offsets[mine] - mean_d) ** 2)
+    x = ekf.x + gain * mean_d
+    x[2] = math.remainder(x[2], 2.0 * math.pi)
+    return x, Pc + var_d * np.outer(gain, gain)
