@@ -28,6 +28,8 @@ from typing import Callable
 
 import numpy as np
 
+from slam_gym.angles import wrap_angle
+
 from .ekf import FeatureEKF
 
 # Components reach this many prior SD either side of the mean (at most half a turn).
@@ -82,5 +84,5 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
     mean_d = float(w @ offsets[mine])
     var_d = float(w @ (offsets[mine] - mean_d) ** 2)
     x = ekf.x + gain * mean_d
-    x[2] = math.remainder(x[2], 2.0 * math.pi)
+    x[2] = wrap_angle(float(x[2]))
     return x, Pc + var_d * np.outer(gain, gain)

@@ -1,0 +1,102 @@
+"""Association under a heading too uncertain for one linearisation (``slam.heading_split``,
+``GateConfig.split_heading_sd``): the Gaussian sum along the heading, and a filter that re-finds
+two mapped features after a blind turn whose odometry was a radian off, against ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from slam_gym.angles import wrap_angle
+from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
+from slam_gym.slam.config import GateConfig, SensorModel
+from slam_gym.slam.ekf import FeatureEKF
+from slam_gym.slam.geometry import range_bearing
+from slam_gym.slam.heading_split import heading_components
+
+R = np.diag([0.02**2, math.radians(1.0) ** 2])
+FOV = math.radians(68.0)
+
+
+def test_components_sum_to_the_prior():
+    """Weighted, the components' means and spread give back the prior's mean and covariance
+    (to the truncation at 3 SD), and each has the requested heading SD."""
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(7, 7))
+    P = A @ A.T * 0.05
+    P[2, 2] = 0.8**2
+    ekf = FeatureEKF(np.zeros(3))
+    ekf.x = rng.normal(size=7)
+    ekf.P = P
+    offsets, log_w, gain, Pc = heading_components(ekf, 0.1)
+    w = np.exp(log_w - log_w.max())
+    w /= w.sum()
+    means = ekf.x + offsets[:, None] * gain
+    mean = w @ means
+    spread = (means - mean).T * w @ (means - mean)
+    assert math.sqrt(Pc[2, 2]) == pytest.approx(0.1)
+    np.testing.assert_allclose(mean, ekf.x, atol=1e-9)
+    np.testing.assert_allclose(Pc + spread, P, rtol=0.03, atol=2e-3)
+
+
+def _scan(pose, features, rng):
+    zr = range_bearing(pose, features)
+    seen = (np.abs(zr[:, 1]) <= FOV / 2) & (zr[:, 0] < 3.0)
+    z = zr[seen] + rng.normal(size=(int(seen.sum()), 2)) * np.sqrt(np.diag(R))
+    return z, seen.nonzero()[0]
+
+
+def _blind_turn_error(seed: int, split: float | None):
+    """Map six features from a known start, turn away and back blind with odometry that misses the
+    first turn (one radian) but calls its heading SD 0.9 rad, then re-see them; the pose error and
+    heading error after the first scan that pairs, and whether any pairing was wrong."""
+    rng = np.random.default_rng(seed)
+    ang, dist = rng.uniform(0.6, 1.4, 6), rng.uniform(1.8, 2.9, 6)  # irregular: no look-alike turn
+    features = np.column_stack([dist * np.cos(ang), dist * np.sin(ang)])
+    config = FeatureSLAMConfig(sensor=SensorModel(fov=FOV, max_range=3.0, clutter_rate=0.0), association="jcbb",
+                               gates=GateConfig(split_heading_sd=split))
+    slam = FeatureSLAM(config, np.random.default_rng(seed + 1))
+    pose = np.array([0.0, 0.0, 1.0])
+    slam.reset(pose)
+    handles = {}
+    still = (np.zeros(3), np.diag([1e-6, 1e-6, 1e-6]))
+    for _ in range(10):  # the map, from a pose known well
+        z, ids = _scan(pose, features, rng)
+        rep = slam.step(*still, z, None, R)
+        handles.update({int(h): int(i) for h, i in zip(rep.observation_handles, ids) if h >= 0})
+    turn = np.diag([1e-4, 1e-4, 0.1])  # eight blind steps of 3 cm (a wall pushed): heading SD 0.9 rad
+    for k in range(8):
+        true_turn = -0.25 if k < 4 else 0.25
+        pose = np.array([pose[0] + 0.03 * math.cos(pose[2]), pose[1] + 0.03 * math.sin(pose[2]),
+                         wrap_angle(pose[2] + true_turn)])
+        rep = slam.step(np.array([0.03, 0.0, 0.0 if k < 4 else 0.25]), turn, np.zeros((0, 2)), None, R)
+    assert math.sqrt(rep.pose_cov[2, 2]) > 0.8
+    wrong = False
+    for _ in range(5):
+        z, ids = _scan(pose, features, rng)
+        rep = slam.step(*still, z, None, R)
+        paired = rep.associations >= 0
+        wrong |= any(handles.get(int(h), -1) != int(i) for h, i in zip(rep.observation_handles[paired], ids[paired]))
+        if paired.any():
+            break
+    err = rep.pose - pose
+    return math.hypot(err[0], err[1]), abs(wrap_angle(err[2])), wrong
+
+
+def test_a_split_prior_re_finds_the_map_after_a_blind_turn_a_radian_off():
+    split = [_blind_turn_error(seed, 0.25) for seed in range(6)]
+    plain = [_blind_turn_error(seed, None) for seed in range(6)]
+    for xy, th, wrong in split:
+        assert xy < 0.08 and th < 0.04 and not wrong
+    # one linearisation at a heading a radian off puts the position further off
+    assert sum(s[0] < p[0] for s, p in zip(split, plain)) >= 5
+    assert np.mean([p[0] for p in plain]) > 1.5 * np.mean([s[0] for s in split])
+
+
+@pytest.mark.parametrize("field,bad", [("split_heading_sd", 0.0), ("split_heading_sd", 4.0),
+                                       ("split_dominance", 0.5), ("split_dominance", 1.0)])
+def test_split_settings_are_validated(field, bad):
+    with pytest.raises(ValueError, match=f"gates.{field}"):
+        GateConfig(**{field: bad})
