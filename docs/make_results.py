@@ -64,7 +64,7 @@ SECTIONS = {
                      "--variant", 'delayed={"candidates":{"new_sightings":2}}',
                      "--variant", 'thin_evidence={"kidnap":{"evidence_threshold":9}}',
                      "--variant", 'no_watch={"kidnap":{"watch_scans":null}}',
-                     "--variant", 'split_heading={"gates":{"split_heading_sd":0.25}}']], [], {}),
+                     "--variant", 'no_split={"gates":{"split_heading_sd":null}}']], [], {}),
     "wall_pusher_consistency": ("Wall contact with ids known, over 30 seeds (issue 12, item 1)",
                                 [[sys.executable, "{root}/benchmarks/wall_pusher_consistency.py", "--seeds", "0-29"],
                                  [sys.executable, "{root}/benchmarks/wall_pusher_consistency.py", "--seeds", "0-29",

@@ -103,8 +103,10 @@ class GateConfig:
         prior into components along the heading, each with half this SD (``heading_split``: one
         or two sightings under a heading that uncertain have a curved posterior that one
         linearisation gets wrong); the dominant pairing hypothesis (``split_dominance`` of the
-        posterior weight) collapses the prior to its components before the ordinary
-        association, and a scan no hypothesis dominates neither updates nor maps. None: never.
+        posterior weight, with at least two pairings) collapses the prior to its components
+        before the ordinary association, and a scan whose hypotheses pair observations but
+        none dominates neither updates nor maps. Not with ``association="known"`` (ids need no
+        search). None: never.
     split_dominance : that share, in (0.5, 1).
     """
 
@@ -115,7 +117,7 @@ class GateConfig:
     max_nodes: int = 5_000
     chance_limit: float | None = 0.02
     new_detection_odds: float | None = 10.0
-    split_heading_sd: float | None = None
+    split_heading_sd: float | None = 0.25
     split_dominance: float = 0.9
 
     def __post_init__(self) -> None:

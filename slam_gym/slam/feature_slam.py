@@ -7,7 +7,7 @@ odometry increment, its covariance and the scan of feature detections. Nothing h
 ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
 
 Per step: predict (with the bumper's and the slip monitor's extra noise) -> if lost: relocation attempt
-(no map change unless it succeeds) -> associate -> kidnap evidence (a suspicious scan gets a second
+(no map change unless it succeeds) -> with a heading too uncertain, the heading split -> associate -> kidnap evidence (a suspicious scan gets a second
 look with wider motion noise); a suspicious scan is held back (no update, no new features) and kept
 for relocation; after ``KidnapConfig.consecutive`` of them the robot is lost -> the thin-scan watch
 (a proof elsewhere relocates) -> otherwise batch update -> bar filters and freshness -> merge
@@ -32,6 +32,13 @@ Choices the papers leave open, written down here:
   Each observation counts by what the previous scan saw (``persistence.py``,
   ``GateConfig.new_detection_odds``): one seen there, where the odometry puts it, is rarely
   clutter; one not seen there is clutter more often than the sensor's clutter rate says.
+- A heading too uncertain for one linearisation (a long blind stretch in wall contact, the
+  heading SD past ``GateConfig.split_heading_sd``): the scan is first associated at a Gaussian
+  sum of the prior along the heading (``heading_split.py``); the dominant hypothesis with two or
+  more pairings collapses the prior to its own heading range before the ordinary association
+  and update, and a scan paired at some heading but by no dominant hypothesis is held back (no
+  update, no new features). A single linearised update there turns a curved posterior into a
+  wrong position with a collapsed covariance.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
   one point (``duplicates.py``, ``MergeConfig``); one scan pairing both proves them two.
@@ -353,27 +360,17 @@ class FeatureSLAM:
             paired_somewhere |= bool((scan.assoc >= 0).any())
             return scan.assoc
 
-        confirmed = self.table.memory.n_seen >= 2
-        log_hit, log_miss = math.log(self.detector.rate), math.log(1.0 - self.detector.rate)
-
         def log_likelihood(component, assoc):
-            # the pairings' density and detections, and the confirmed features in view it misses
             paired = assoc >= 0
-            missed = features_in_view(component, sensor) & confirmed
-            missed[assoc[paired]] = False
-            score = int(missed.sum()) * log_miss
-            if not paired.any():
-                return score
             prepared = component.prepare_update(assoc[paired], z[paired], sensor_noise.rows(R, paired))
             k = int(paired.sum())
-            return score + k * log_hit - 0.5 * (float(prepared.v @ prepared.v) + prepared.log_det_S
-                                                + 2 * k * math.log(2.0 * math.pi))
+            return -0.5 * (float(prepared.v @ prepared.v) + prepared.log_det_S + 2 * k * math.log(2.0 * math.pi))
 
         split = split_heading(self.ekf, 0.5 * c.gates.split_heading_sd, c.gates.split_dominance,
                               -math.log(sensor.max_range * sensor.fov), associate, log_likelihood)
         if split is None:
             return not paired_somewhere
-        self.ekf.x, self.ekf.P = split
+        self.ekf.x, self.ekf.P = split[0], split[1]
         return True
 
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:

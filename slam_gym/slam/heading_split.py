@@ -1,7 +1,6 @@
 """Association under a heading too uncertain for one linearisation: the prior split into a
 Gaussian sum along the heading (Alspach & Sorenson, "Nonlinear Bayesian estimation using Gaussian
-sum approximations", IEEE TAC 17(4), 1972; the heading-partitioned prior of Kwok, Fox & Meila's
-and of Durrant-Whyte's multi-hypothesis localisation).
+sum approximations", IEEE TAC 17(4), 1972), scored as multiple pairing hypotheses are.
 
 After a long blind stretch (a wall pushed through a narrow camera) the heading SD can reach
 0.5-1 rad. A range-bearing sighting then has a curved posterior (the robot anywhere on an arc
@@ -15,10 +14,11 @@ each component's heading SD is ``component_sd`` (linearisation holds there):
     weight w_k ~ N(theta_k; theta, P_tt + r).
 
 The scan is associated at every component; a component's likelihood is its pairings' joint
-Gaussian density times the clutter density ``rho`` for each unpaired observation. When one pairing
-hypothesis holds at least ``dominance`` of the posterior weight, the prior is collapsed to the
-moment-matched sum of that hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on
-which the ordinary association and update then run with a heading SD near ``component_sd``.
+Gaussian density times the clutter density ``rho`` for each unpaired observation. When the most
+likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at least
+``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of that
+hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
+association and update then run with a heading SD near ``component_sd``.
 """
 
 from __future__ import annotations
@@ -34,6 +34,10 @@ from .ekf import FeatureEKF
 
 # Components reach this many prior SD either side of the mean (at most half a turn).
 SPAN_SD = 3.0
+# A hypothesis collapses the prior only if it pairs at least this many observations: one sighting
+# leaves the heading tied to the position along an arc, and one clutter detection falls into some
+# component's gate.
+MIN_PAIRED = 2
 
 
 def heading_components(ekf: FeatureEKF, component_sd: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -55,14 +59,16 @@ def heading_components(ekf: FeatureEKF, component_sd: float) -> tuple[np.ndarray
 
 def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_clutter_density: float,
                   associate: Callable[[FeatureEKF], np.ndarray],
-                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> tuple[np.ndarray, np.ndarray] | None:
-    """The collapsed prior (x (N,), P (N, N)) of the dominant pairing hypothesis, or None when no
-    hypothesis pairing anything holds ``dominance`` of the posterior weight.
+                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> tuple | None:
+    """(x (N,), P (N, N), pairing (m,)): the prior collapsed to the dominant hypothesis, and its
+    pairing; None when the most likely hypothesis pairs fewer than ``MIN_PAIRED`` observations or
+    holds less than ``dominance`` of the posterior weight.
 
     ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
     ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
-    likelihood of the pairing (its pairings' Gaussian density, detections and misses). Each unpaired observation adds
-    ``log_clutter_density`` (per unit of the observation space). ``ekf`` is not changed."""
+    Gaussian density of its pairings (asked only of a pairing with some). Each unpaired
+    observation adds ``log_clutter_density`` (per unit of the observation space). ``ekf`` is not
+    changed."""
     offsets, log_w, gain, Pc = heading_components(ekf, component_sd)
     comp = FeatureEKF.__new__(FeatureEKF)
     comp.__dict__.update(ekf.__dict__)
@@ -72,17 +78,18 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
         comp.x = ekf.x + gain * d
         assoc = associate(comp)
         paired = assoc >= 0
-        scores[k] = log_w[k] + log_likelihood(comp, assoc) + int((~paired).sum()) * log_clutter_density
+        scores[k] = log_w[k] + (log_likelihood(comp, assoc) if paired.any() else 0.0) \
+            + int((~paired).sum()) * log_clutter_density
         hypotheses.append(tuple(assoc.tolist()))
     post = np.exp(scores - scores.max())
     post /= post.sum()
     best = hypotheses[int(np.argmax(scores))]
     mine = np.array([h == best for h in hypotheses])
-    if max(best, default=-1) < 0 or post[mine].sum() < dominance:
+    if sum(a >= 0 for a in best) < MIN_PAIRED or post[mine].sum() < dominance:
         return None
     w = post[mine] / post[mine].sum()
     mean_d = float(w @ offsets[mine])
     var_d = float(w @ (offsets[mine] - mean_d) ** 2)
     x = ekf.x + gain * mean_d
     x[2] = wrap_angle(float(x[2]))
-    return x, Pc + var_d * np.outer(gain, gain)
+    return x, Pc + var_d * np.outer(gain, gain), np.array(best, dtype=np.intp)
