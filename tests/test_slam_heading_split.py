@@ -48,10 +48,13 @@ def _scan(pose, features, rng):
     return z, seen.nonzero()[0]
 
 
-def _blind_turn_error(seed: int, split: float | None):
-    """Map six features from a known start, turn away and back blind with odometry that misses the
-    first turn (one radian) but calls its heading SD 0.9 rad, then re-see them; the pose error and
-    heading error after the first scan that pairs, and whether any pairing was wrong."""
+def _blind_turn_error(seed: int, split: float | None, one_a_scan: bool = False, missed: float = 1.0,
+                      turn_var: float = 0.1):
+    """Map six features from a known start, turn away and back blind with odometry that misses
+    ``missed`` rad of the first turn (one radian) but calls its heading SD 0.9 rad (``turn_var``
+    per step), then re-see them; the pose error and
+    heading error after the first scan that pairs, and whether any pairing was wrong
+    (``one_a_scan``: the re-seeing scans keep their first observation only). Also the last report."""
     rng = np.random.default_rng(seed)
     ang, dist = rng.uniform(0.6, 1.4, 6), rng.uniform(1.8, 2.9, 6)  # irregular: no look-alike turn
     features = np.column_stack([dist * np.cos(ang), dist * np.sin(ang)])
@@ -66,33 +69,50 @@ def _blind_turn_error(seed: int, split: float | None):
         z, ids = _scan(pose, features, rng)
         rep = slam.step(*still, z, None, R)
         handles.update({int(h): int(i) for h, i in zip(rep.observation_handles, ids) if h >= 0})
-    turn = np.diag([1e-4, 1e-4, 0.1])  # eight blind steps of 3 cm (a wall pushed): heading SD 0.9 rad
+    turn = np.diag([1e-4, 1e-4, turn_var])  # eight blind steps of 3 cm (a wall pushed)
     for k in range(8):
         true_turn = -0.25 if k < 4 else 0.25
         pose = np.array([pose[0] + 0.03 * math.cos(pose[2]), pose[1] + 0.03 * math.sin(pose[2]),
                          wrap_angle(pose[2] + true_turn)])
-        rep = slam.step(np.array([0.03, 0.0, 0.0 if k < 4 else 0.25]), turn, np.zeros((0, 2)), None, R)
-    assert math.sqrt(rep.pose_cov[2, 2]) > 0.8
+        rep = slam.step(np.array([0.03, 0.0, true_turn + missed / 4 if k < 4 else true_turn]), turn,
+                        np.zeros((0, 2)), None, R)
+    assert math.sqrt(rep.pose_cov[2, 2]) > math.sqrt(8 * turn_var) - 0.01
     wrong = False
     for _ in range(5):
         z, ids = _scan(pose, features, rng)
+        if one_a_scan:
+            z, ids = z[:1], ids[:1]
         rep = slam.step(*still, z, None, R)
         paired = rep.associations >= 0
         wrong |= any(handles.get(int(h), -1) != int(i) for h, i in zip(rep.observation_handles[paired], ids[paired]))
         if paired.any():
             break
     err = rep.pose - pose
-    return math.hypot(err[0], err[1]), abs(wrap_angle(err[2])), wrong
+    return math.hypot(err[0], err[1]), abs(wrap_angle(err[2])), wrong, rep
 
 
 def test_a_split_prior_re_finds_the_map_after_a_blind_turn_a_radian_off():
     split = [_blind_turn_error(seed, 0.25) for seed in range(6)]
     plain = [_blind_turn_error(seed, None) for seed in range(6)]
-    for xy, th, wrong in split:
+    for xy, th, wrong, _ in split:
         assert xy < 0.08 and th < 0.04 and not wrong
     # one linearisation at a heading a radian off puts the position further off
     assert sum(s[0] < p[0] for s, p in zip(split, plain)) >= 5
     assert np.mean([p[0] for p in plain]) > 1.5 * np.mean([s[0] for s in split])
+
+
+def test_a_lone_sighting_under_a_lost_heading_is_held_back():
+    """One sighting cannot tell the heading from the position along its arc, nor make a
+    hypothesis dominant: past the limit the scan is held (the filter dead-reckons), where the
+    ordinary association would pair it."""
+    plain_paired = 0
+    for seed in range(4):
+        split = _blind_turn_error(seed, 0.25, one_a_scan=True, missed=0.3, turn_var=0.02)[3]
+        plain = _blind_turn_error(seed, None, one_a_scan=True, missed=0.3, turn_var=0.02)[3]
+        assert split.n_paired == 0 and not split.new_feature.any()
+        assert math.sqrt(split.pose_cov[2, 2]) > 0.25
+        plain_paired += plain.n_paired
+    assert plain_paired >= 2  # the heading SD (0.4 rad) is past the limit when they pair
 
 
 @pytest.mark.parametrize("field,bad", [("split_heading_sd", 0.0), ("split_heading_sd", 4.0),

@@ -104,8 +104,11 @@ class GateConfig:
         or two sightings under a heading that uncertain have a curved posterior that one
         linearisation gets wrong); the dominant pairing hypothesis (``split_dominance`` of the
         posterior weight, with at least two pairings) collapses the prior to its components
-        before the ordinary association, and a scan whose hypotheses pair observations but
-        none dominates neither updates nor maps. Not with ``association="known"`` (ids need no
+        before the ordinary association; a scan whose most likely hypothesis pairs observations
+        but does not dominate neither updates nor maps (a lone sighting cannot tell the heading
+        from the position along its arc, so a sensor that never sees two mapped features in one
+        scan dead-reckons while its heading SD is past this), and one whose most likely
+        hypothesis pairs nothing is associated as usual. Not with ``association="known"`` (ids need no
         search). None: never.
     split_dominance : that share, in (0.5, 1).
     """

@@ -7,9 +7,10 @@ odometry increment, its covariance and the scan of feature detections. Nothing h
 ground truth (``known_ids`` is the explicit, optional baseline and is ignored by the other modes).
 
 Per step: predict (with the bumper's and the slip monitor's extra noise) -> if lost: relocation attempt
-(no map change unless it succeeds) -> with a heading too uncertain, the heading split -> associate -> kidnap evidence (a suspicious scan gets a second
-look with wider motion noise); a suspicious scan is held back (no update, no new features) and kept
-for relocation; after ``KidnapConfig.consecutive`` of them the robot is lost -> the thin-scan watch
+(no map change unless it succeeds) -> with a heading too uncertain, the heading split -> associate ->
+kidnap evidence (a suspicious scan gets a second look with wider motion noise); a suspicious scan
+is held back (no update, no new features) and kept for relocation; after
+``KidnapConfig.consecutive`` of them the robot is lost -> the thin-scan watch
 (a proof elsewhere relocates) -> otherwise batch update -> bar filters and freshness -> merge
 duplicates -> drop unconfirmed features (clutter) -> candidates -> forget (only at the memory
 limit) -> initialise new features from observations far from every mapped feature and from
@@ -36,8 +37,9 @@ Choices the papers leave open, written down here:
   heading SD past ``GateConfig.split_heading_sd``): the scan is first associated at a Gaussian
   sum of the prior along the heading (``heading_split.py``); the dominant hypothesis with two or
   more pairings collapses the prior to its own heading range before the ordinary association
-  and update, and a scan paired at some heading but by no dominant hypothesis is held back (no
-  update, no new features). A single linearised update there turns a curved posterior into a
+  and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
+  lone sighting never does) is held back (no update, no new features), and one whose most
+  likely hypothesis pairs nothing goes on as usual (it maps what it sees). A single linearised update there turns a curved posterior into a
   wrong position with a collapsed covariance.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
@@ -347,18 +349,14 @@ class FeatureSLAM:
 
     def _split_heading(self, z, attrs, R, known_ids) -> bool:
         """Collapse the prior to the dominant pairing hypothesis of a heading split
-        (``heading_split``, ``GateConfig.split_heading_sd``). False when hypotheses pair
-        observations but none dominates."""
+        (``heading_split``, ``GateConfig.split_heading_sd``). False (hold the scan) when the most
+        likely hypothesis pairs observations but does not dominate."""
         c = self.config
         sensor = self.sensor
-        paired_somewhere = False
 
         def associate(component):
-            nonlocal paired_somewhere
-            scan = associate_scan(component, self.table.bars, z, attrs, R, c.association, c.gates, sensor,
-                                  known_ids, self.table.true_ids, self._clutter_shares)
-            paired_somewhere |= bool((scan.assoc >= 0).any())
-            return scan.assoc
+            return associate_scan(component, self.table.bars, z, attrs, R, c.association, c.gates, sensor,
+                                  known_ids, self.table.true_ids, self._clutter_shares).assoc
 
         def log_likelihood(component, assoc):
             paired = assoc >= 0
@@ -368,10 +366,12 @@ class FeatureSLAM:
 
         split = split_heading(self.ekf, 0.5 * c.gates.split_heading_sd, c.gates.split_dominance,
                               -math.log(sensor.max_range * sensor.fov), associate, log_likelihood)
-        if split is None:
-            return not paired_somewhere
-        self.ekf.x, self.ekf.P = split[0], split[1]
-        return True
+        if split.dominant:
+            self.ekf.x, self.ekf.P = split.x, split.P
+            return True
+        # Pairings at the most likely heading, but other headings as likely, or a lone sighting
+        # (which cannot tell the heading from the position along its arc): hold the scan.
+        return not (split.assoc >= 0).any()
 
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:
         c = self.config

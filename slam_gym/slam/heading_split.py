@@ -18,13 +18,15 @@ Gaussian density times the clutter density ``rho`` for each unpaired observation
 likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at least
 ``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of that
 hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
-association and update then run with a heading SD near ``component_sd``.
+association and update then run with a heading SD near ``component_sd``. What becomes of a
+scan no hypothesis dominates is the caller's choice (``FeatureSLAM`` holds it back if the most
+likely hypothesis pairs anything).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -46,6 +48,8 @@ def heading_components(ekf: FeatureEKF, component_sd: float) -> tuple[np.ndarray
     P = ekf.P
     ptt = float(P[2, 2])
     c2 = component_sd * component_sd
+    if not ptt > c2:
+        raise ValueError(f"heading split: the heading variance {ptt!r} must exceed the components' {c2!r}")
     r = c2 * ptt / (ptt - c2)  # the pseudo-reading's variance leaving c2 in each component
     sd = math.sqrt(ptt)
     half = min(SPAN_SD * sd, math.pi)
@@ -57,12 +61,25 @@ def heading_components(ekf: FeatureEKF, component_sd: float) -> tuple[np.ndarray
     return offsets, log_w, gain, 0.5 * (Pc + Pc.T)
 
 
+class HeadingSplit(NamedTuple):
+    """The outcome of ``split_heading``: the most likely pairing hypothesis (m,) and, when it
+    dominates, the prior collapsed to it (x (N,), P (N, N); else None)."""
+
+    assoc: np.ndarray
+    x: np.ndarray | None
+    P: np.ndarray | None
+
+    @property
+    def dominant(self) -> bool:
+        return self.x is not None
+
+
 def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_clutter_density: float,
                   associate: Callable[[FeatureEKF], np.ndarray],
-                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> tuple | None:
-    """(x (N,), P (N, N), pairing (m,)): the prior collapsed to the dominant hypothesis, and its
-    pairing; None when the most likely hypothesis pairs fewer than ``MIN_PAIRED`` observations or
-    holds less than ``dominance`` of the posterior weight.
+                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> HeadingSplit:
+    """The heading split of ``ekf``'s prior scored on a scan (module docstring): the most likely
+    hypothesis, dominant when it pairs at least ``MIN_PAIRED`` observations and holds at least
+    ``dominance`` of the posterior weight.
 
     ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
     ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
@@ -84,12 +101,13 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
     post = np.exp(scores - scores.max())
     post /= post.sum()
     best = hypotheses[int(np.argmax(scores))]
+    assoc = np.array(best, dtype=np.intp).reshape(-1)
     mine = np.array([h == best for h in hypotheses])
-    if sum(a >= 0 for a in best) < MIN_PAIRED or post[mine].sum() < dominance:
-        return None
+    if int((assoc >= 0).sum()) < MIN_PAIRED or post[mine].sum() < dominance:
+        return HeadingSplit(assoc, None, None)
     w = post[mine] / post[mine].sum()
     mean_d = float(w @ offsets[mine])
     var_d = float(w @ (offsets[mine] - mean_d) ** 2)
     x = ekf.x + gain * mean_d
     x[2] = wrap_angle(float(x[2]))
-    return x, Pc + var_d * np.outer(gain, gain), np.array(best, dtype=np.intp)
+    return HeadingSplit(assoc, x, Pc + var_d * np.outer(gain, gain))
