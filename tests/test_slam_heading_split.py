@@ -115,7 +115,7 @@ def test_a_lone_sighting_under_a_lost_heading_is_held_back():
     assert plain_paired >= 2  # the heading SD (0.4 rad) is past the limit when they pair
 
 
-@pytest.mark.parametrize("field,bad", [("split_heading_sd", 0.0), ("split_heading_sd", 4.0),
+@pytest.mark.parametrize("field,bad", [("split_heading_sd", 0.0), ("split_heading_sd", 0.04), ("split_heading_sd", 4.0),
                                        ("split_dominance", 0.5), ("split_dominance", 1.0)])
 def test_split_settings_are_validated(field, bad):
     with pytest.raises(ValueError, match=f"gates.{field}"):

@@ -109,7 +109,8 @@ class GateConfig:
         from the position along its arc, so a sensor that never sees two mapped features in one
         scan dead-reckons while its heading SD is past this), and one whose most likely
         hypothesis pairs nothing is associated as usual. Not with ``association="known"`` (ids need no
-        search). None: never.
+        search). From 0.05 (a scan costs one association per component, up to
+        2 pi / ``split_heading_sd`` of them) to pi; None: never.
     split_dominance : that share, in (0.5, 1).
     """
 
@@ -134,7 +135,8 @@ class GateConfig:
         if self.new_detection_odds is not None:
             number("gates.new_detection_odds", self.new_detection_odds, 1.0)
         if self.split_heading_sd is not None:
-            number("gates.split_heading_sd", self.split_heading_sd, 0.0, math.pi, low_open=True)
+            # at least 0.05: one association per component, up to 2 pi / split_heading_sd of them
+            number("gates.split_heading_sd", self.split_heading_sd, 0.05, math.pi)
         number("gates.split_dominance", self.split_dominance, 0.5, 1.0, low_open=True, high_open=True)
 
 

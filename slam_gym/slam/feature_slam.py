@@ -118,6 +118,10 @@ from .thin_watch import ThinScanWatch
 from .heading_split import split_heading
 from . import sensor_noise
 
+# The log likelihood of a heading-split hypothesis whose innovation covariance fails (finite, so
+# that a scan where every component fails still has a most likely one).
+_IMPOSSIBLE = -1e12
+
 # A relocation proof within this confidence region of the dead-reckoned pose (both uncertainties)
 # moved nothing: the loss of track ends without a relocation.
 _FALSE_ALARM_CONFIDENCE = 0.999
@@ -360,7 +364,10 @@ class FeatureSLAM:
 
         def log_likelihood(component, assoc):
             paired = assoc >= 0
-            prepared = component.prepare_update(assoc[paired], z[paired], sensor_noise.rows(R, paired))
+            try:
+                prepared = component.prepare_update(assoc[paired], z[paired], sensor_noise.rows(R, paired))
+            except np.linalg.LinAlgError:
+                return _IMPOSSIBLE  # an innovation covariance that is not positive definite
             k = int(paired.sum())
             return -0.5 * (float(prepared.v @ prepared.v) + prepared.log_det_S + 2 * k * math.log(2.0 * math.pi))
 
