@@ -1,6 +1,6 @@
 """Association under a heading too uncertain for one linearisation (``slam.heading_split``,
 ``GateConfig.split_heading_sd``): the Gaussian sum along the heading, and a filter that re-finds
-two mapped features after a blind turn whose odometry was a radian off, against ground truth."""
+the mapped features after a blind turn whose odometry is a radian off, against ground truth."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def _blind_turn_error(seed: int, split: float | None, one_a_scan: bool = False, 
     """Map six features from a known start, turn away and back blind with odometry that misses
     ``missed`` rad of the first turn (one radian) but calls its heading SD 0.9 rad (``turn_var``
     per step), then re-see them; the pose error and
-    heading error after the first scan that pairs, and whether any pairing was wrong
+    heading error after the first scan that pairs, and whether any pairing is wrong
     (``one_a_scan``: the re-seeing scans keep their first observation only). Also the last report."""
     rng = np.random.default_rng(seed)
     ang, dist = rng.uniform(0.6, 1.4, 6), rng.uniform(1.8, 2.9, 6)  # irregular: no look-alike turn

@@ -36,7 +36,7 @@ Choices the papers leave open, written down here:
 - A heading too uncertain for one linearisation (a long blind stretch in wall contact, the
   heading SD past ``GateConfig.split_heading_sd``): the scan is first associated at a Gaussian
   sum of the prior along the heading (``heading_split.py``); the dominant hypothesis with two or
-  more pairings collapses the prior to its own heading range before the ordinary association
+  more pairings collapses the prior to its own heading range for the ordinary association
   and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
   lone sighting never does) is held back (no update, no new features), and one whose most
   likely hypothesis pairs nothing goes on as usual (it maps what it sees). A single linearised update there turns a curved posterior into a
