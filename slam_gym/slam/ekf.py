@@ -15,6 +15,7 @@ Cost per call, with N = 3 + 2n the state size and k the number of observations i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,11 @@ class PreparedUpdate:
     def log_det_S(self) -> float:
         """log det of the innovation covariance S (from its inverse Cholesky factor)."""
         return -2.0 * float(np.log(np.abs(self.Linv.diagonal())).sum())
+
+    @property
+    def log_density(self) -> float:
+        """log N(nu; 0, S): the Gaussian density of the innovations under their covariance."""
+        return -0.5 * (float(self.v @ self.v) + self.log_det_S + len(self.v) * math.log(2.0 * math.pi))
 
     @property
     def prefix_d2(self) -> np.ndarray:

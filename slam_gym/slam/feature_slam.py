@@ -39,8 +39,8 @@ Choices the papers leave open, written down here:
   more pairings collapses the prior to its own heading range for the ordinary association
   and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
   lone sighting never does) is held back (no update, no new features), and one whose most
-  likely hypothesis pairs nothing goes on as usual (it maps what it sees). A single linearised update there turns a curved posterior into a
-  wrong position with a collapsed covariance.
+  likely hypothesis pairs nothing goes on as usual (it maps what it sees). A single linearised
+  update there turns a curved posterior into a wrong position with a collapsed covariance.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
   one point (``duplicates.py``, ``MergeConfig``); one scan pairing both proves them two.
@@ -368,8 +368,7 @@ class FeatureSLAM:
                 prepared = component.prepare_update(assoc[paired], z[paired], sensor_noise.rows(R, paired))
             except np.linalg.LinAlgError:
                 return _IMPOSSIBLE  # an innovation covariance that is not positive definite
-            k = int(paired.sum())
-            return -0.5 * (float(prepared.v @ prepared.v) + prepared.log_det_S + 2 * k * math.log(2.0 * math.pi))
+            return prepared.log_density
 
         split = split_heading(self.ekf, 0.5 * c.gates.split_heading_sd, c.gates.split_dominance,
                               -math.log(sensor.max_range * sensor.fov), associate, log_likelihood)
