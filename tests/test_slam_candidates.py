@@ -426,17 +426,18 @@ def test_a_narrow_sensor_kidnap_is_noticed_from_thin_scans_only_with_the_evidenc
     where two other points are in view. Each scan is too thin to judge alone. With the evidence
     on, the filter is lost within a few scans even though the features it maps from the wrong
     pose pair from then on (born while the evidence built up, they do not vouch for it);
-    without it, it never notices. Empty scans count as misses too."""
+    without it, and without the thin-scan watch's misses, it never notices; with the misses
+    alone (the defaults), within ten scans. Empty scans count as misses too."""
     from slam_gym.slam import SensorModel
 
     here = [np.array([2.0, 0.3]), np.array([2.5, -0.4])]
     there = [np.array([1.5, 0.5]), np.array([2.2, -0.2])]  # what the robot sees once carried off
     outcome = {}
-    for threshold in (None, 15.0):
+    for threshold, misses in ((None, None), (15.0, None), (None, 10)):
         rng = np.random.default_rng(10)
         slam = FeatureSLAM(FeatureSLAMConfig.from_dict({
-            "sensor": SensorModel(fov=np.radians(68.0)), "kidnap": {"evidence_threshold": threshold}}),
-            rng=np.random.default_rng(0))
+            "sensor": SensorModel(fov=np.radians(68.0)),
+            "kidnap": {"evidence_threshold": threshold, "watch_misses": misses}}), rng=np.random.default_rng(0))
         for _ in range(30):
             assert not _step(slam, here, rng).lost
         lost_at = None
@@ -446,10 +447,12 @@ def test_a_narrow_sensor_kidnap_is_noticed_from_thin_scans_only_with_the_evidenc
             if rep.lost:
                 lost_at = k
                 break
-        outcome[threshold] = lost_at
+        outcome[threshold, misses] = lost_at
         if threshold is not None:
             assert slam.detector.born_before is not None  # the features born there did not count
-    assert outcome[None] is None and outcome[15.0] is not None and outcome[15.0] <= 5
+    assert outcome[None, None] is None
+    assert outcome[15.0, None] is not None and outcome[15.0, None] <= 5
+    assert outcome[None, 10] is not None and outcome[None, 10] <= 10
 
     rng = np.random.default_rng(11)
     slam = FeatureSLAM(FeatureSLAMConfig.from_dict({

@@ -14,7 +14,7 @@ from slam_gym.angles import wrap_angle
 from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 from slam_gym.slam.config import KidnapConfig
 from slam_gym.slam.relocation_session import distinct_points, merge_scans
-from slam_gym.slam.thin_watch import ThinScanWatch
+from slam_gym.slam.thin_watch import INNER_FOV, ThinScanWatch
 from test_slam_synth import SynthWorld, pose_error
 
 FOV = math.radians(68)
@@ -30,22 +30,24 @@ class NarrowWorld(SynthWorld):
         return z[keep], a[keep], ids[keep]
 
 
-def _narrow_slam(seed, watch_scans):
-    """(world, JCBB filter through the 68-degree view, start pose), the filter reset there."""
+def _narrow_slam(seed, watch_scans, **kidnap):
+    """(world, JCBB filter through the 68-degree view, start pose), the filter reset there;
+    ``kidnap``: more ``KidnapConfig`` settings."""
     world = NarrowWorld(np.random.default_rng(seed), n_features=60, clutter_rate=0.0)
     config = FeatureSLAMConfig(sensor=dataclasses.replace(world.sensor_model(), fov=FOV), association="jcbb",
-                               kidnap=KidnapConfig(watch_scans=watch_scans))
+                               kidnap=KidnapConfig(watch_scans=watch_scans, **kidnap))
     slam = FeatureSLAM(config, np.random.default_rng(seed + 1000))
     pose = world.start_pose()
     slam.reset(pose)
     return world, slam, pose
 
 
-def _run(seed, watch_scans, kidnap, steps):
+def _run(seed, watch_scans, kidnap, steps, on_step=None, **settings):
     """Drive the loop with JCBB; with ``kidnap``, set the robot down at step KIDNAP on another
-    mapped part of the loop, at least 2 m away. Returns per step (true pose, report), the filter
-    and the world."""
-    world, slam, pose = _narrow_slam(seed, watch_scans)
+    mapped part of the loop, at least 2 m away. ``on_step(t, slam, report)`` after each step;
+    ``settings``: more ``KidnapConfig`` settings. Returns per step (true pose, report), the
+    filter and the world."""
+    world, slam, pose = _narrow_slam(seed, watch_scans, **settings)
     krng = np.random.default_rng(seed + 2000)
     out = []
     for t in range(1, steps + 1):
@@ -61,6 +63,8 @@ def _run(seed, watch_scans, kidnap, steps):
             pose = to
         z, attrs, _ = world.scan(pose)
         out.append((pose.copy(), slam.step(u, Q, z, attrs, world.R)))
+        if on_step is not None:
+            on_step(t, slam, out[-1][1])
     return out, slam, world
 
 
@@ -148,3 +152,56 @@ def test_a_thin_miss_on_the_step_a_watch_expires_begins_the_next_watch():
     report = slam.step(np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]), z, np.zeros((1, 2)), world.R)
     assert report.n_paired == 0 and not report.relocalized
     assert slam.watch.active and slam.watch.since == slam.t
+
+
+def test_the_misses_of_the_features_followed_lose_track_after_a_kidnap():
+    """The watch's proof made unable to relocate (it asks for more points than the loop holds),
+    the misses of the features followed before the kidnap still lose track: within 30 steps on
+    at least 3 of 8 seeds, never before the kidnap, and at that step every feature mapped since
+    the watch began (placed from the wrong pose) is gone. Not counting the misses, no seed
+    loses track."""
+    found = 0
+    for seed in range(8):
+        losses = []
+
+        def check(t, slam, report, losses=losses):
+            if report.lost and not losses:
+                losses.append(t)
+                assert (slam.table.born < slam.watch.since).all()
+
+        _run(seed, 60, True, 560, on_step=check, watch_support=1000)
+        assert all(t >= KIDNAP for t in losses)
+        found += bool(losses) and losses[0] <= KIDNAP + 30
+        blind, _, _ = _run(seed, 60, True, 560, watch_support=1000, watch_misses=None)
+        assert not any(r.lost for _, r in blind)
+    assert found >= 3
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_misses_never_lose_track_without_a_kidnap(seed):
+    """Two long laps through the narrow view, the watch running after every thin miss: the
+    followed features it weighs leave the view or are seen again, and the filter never loses
+    track."""
+    out, _, _ = _run(seed, 60, False, 900)
+    assert not any(r.lost for _, r in out)
+
+
+def test_a_miss_is_a_followed_feature_well_inside_the_view_unpaired_and_with_nothing_beside_it():
+    """``count_misses``: of four followed features, one paired, one with an unpaired observation
+    in its new-feature gate, one predicted near the edge of the view (by two SD of its bearing),
+    one well inside and alone: one miss. Unfollowed features never count, nor any without the
+    gates (``near`` None)."""
+    watch = ThinScanWatch(length=60, merge_radius=0.15)
+    watch.start(0, index=None, followed=[10, 11, 12, 13])
+    handles = np.array([10, 11, 12, 13, 14])
+    edge = 0.5 * INNER_FOV * FOV
+    zhat = np.array([[1.0, 0.0], [1.0, 0.1], [1.0, edge - 0.05], [1.0, -0.1], [1.0, 0.0]])
+    sd = np.full((5, 2), 0.05)
+    assoc = np.array([0, -1])  # observation 0 paired with feature 0 (handle 10)
+    near = np.zeros((2, 5), bool)
+    near[1, 1] = True  # observation 1, unpaired, beside feature 1
+    assert watch.count_misses(handles, zhat, sd, assoc, near, 2.0, FOV) == 1
+    assert watch.misses == 1
+    assert watch.count_misses(handles, zhat, sd, assoc, None, 2.0, FOV) == 0
+    watch.stop()
+    assert watch.misses == 0 and not len(watch.followed)

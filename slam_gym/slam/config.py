@@ -344,6 +344,13 @@ class KidnapConfig:
         points through a narrow camera fit a look-alike place of a regular building as well, and
         a wide scan in a place the map has forgotten fits one with part of its points; a robot
         set down in a mapped place sees mostly mapped features.
+    watch_misses : misses, in one watch, of the features followed when it began (seen at least
+        ``thin_watch.FOLLOWED_SEEN`` times; a miss: predicted well inside the view, unpaired, and no
+        unpaired observation inside its new-feature gate; ``thin_watch``) that lose track: the
+        features mapped since the watch began are removed (placed from the wrong pose), the map
+        is frozen, and the watch goes on proving its scans for the relocation. None: the
+        misses are not counted. At 10 it finds kidnaps seen through a 68-degree camera that
+        the watch's proof alone misses (``benchmarks/cml_stress.py``, ``docs/results.md``).
     """
 
     min_observations: int = 3
@@ -359,6 +366,7 @@ class KidnapConfig:
     watch_scans: int | None = 60
     watch_support: int = 6
     watch_inlier_fraction: float = 0.8
+    watch_misses: int | None = 10
 
     def __post_init__(self) -> None:
         integer("kidnap.min_observations", self.min_observations, 1)
@@ -380,6 +388,8 @@ class KidnapConfig:
             integer("kidnap.watch_scans", self.watch_scans, 1)
         integer("kidnap.watch_support", self.watch_support, 2)
         number("kidnap.watch_inlier_fraction", self.watch_inlier_fraction, 0.0, 1.0)
+        if self.watch_misses is not None:
+            integer("kidnap.watch_misses", self.watch_misses, 1)
 
 
 @dataclass(frozen=True)

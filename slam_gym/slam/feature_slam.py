@@ -51,7 +51,12 @@ Choices the papers leave open, written down here:
   starts a watch (``thin_watch.py``, ``KidnapConfig.watch_scans``): the filter goes on as usual,
   and the scans from then on are proved merged against the map as it was; a proof elsewhere
   with ``KidnapConfig.watch_support`` pairings relocates the filter and removes the features
-  mapped since the miss (placed from the wrong pose).
+  mapped since the miss (placed from the wrong pose). The watch also counts the misses of the
+  features followed when it began (``KidnapConfig.watch_misses``): a robot carried off keeps
+  missing them where it believes it is, and enough misses lose track (the features mapped since
+  the miss are removed at once; the watch goes on proving its scans for the relocation, and
+  any other proof of this loss needs the watch's support: a few points through a narrow camera
+  fit a look-alike place).
 - Memory: see ``memory.py`` (features without a freshness function are permanent; the limit is
   never exceeded, new features are refused when nothing is eligible to forget).
 - Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
@@ -114,7 +119,7 @@ from .relocation_session import RelocationSession
 from .report import StepReport
 from .scan_association import ScanAssociation, associate_scan, features_in_view
 from .slip import SlipMonitor, bumped_covariance, contact_increment
-from .thin_watch import ThinScanWatch
+from .thin_watch import FOLLOWED_SEEN, ThinScanWatch
 from .heading_split import split_heading
 from . import sensor_noise
 
@@ -173,6 +178,7 @@ class FeatureSLAM:
         self._merged = 0  # duplicates merged this step
         self._r_scale = 1.0  # the noise scale of the step's R (set by step)
         self._suspect_since = None  # ``KidnapDetector.born_before`` when the robot was last lost
+        self._lost_at_watch = False  # the loss began at the watch's misses (``_lose_track_at_watch``)
         self._motion = None  # (pose before, pose after) this step's prediction, for the slip monitor
         self._contacts = _NO_CONTACT  # the bumper's contact directions at the end of the last step
         self._previous_scan = None  # (z, R) of the last step's scan (``persistence``)
@@ -300,6 +306,9 @@ class FeatureSLAM:
             found = self._watch(scan, z, attrs, R, n_exp)
             if found is not None:
                 return self._relocated(found, z, attrs, R, known_ids, moved=True)
+            if self._watch_missed(scan):
+                self._lose_track_at_watch()
+                return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool), lost=True)
         return self._finish(z, attrs, R, scan, known_ids)
 
     def _watch(self, scan: ScanAssociation, z, attrs, R, n_exp: int):
@@ -319,16 +328,11 @@ class FeatureSLAM:
             if m == 0 or len(paired) or scan.refused or self.n_features < 2 or not self.detector.thin(m, n_exp) \
                     or not self._followed(scan).any():
                 return None
-            watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars))
+            followed = self._followed(scan) & (self.table.memory.n_seen >= FOLLOWED_SEEN)
+            watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars), self.table.handles[followed])
         watch.add(z, attrs, R, self.ekf.x[:3])
-        need = self.config.kidnap.watch_support
-        if not watch.ready(need):
-            return None
-        pose = self.ekf.x[:3].copy()
-        z_acc, a_acc, R_acc = watch.merged(pose)
-        res = relocate(z_acc, a_acc, R_acc, watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
-        if not res.success or res.support < max(need, self.config.kidnap.watch_inlier_fraction * len(z_acc)) \
-                or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
+        res = self._prove_watch()
+        if res is None:
             return None
         since = watch.since
         watch.stop()
@@ -340,11 +344,59 @@ class FeatureSLAM:
         self._suspect_since = since if evidence is None else min(since, evidence)
         return res
 
-    def _lose_track(self) -> None:
+    def _prove_watch(self):
+        """The watch's kept scans proved merged against the map as it was when it began, once
+        they hold ``KidnapConfig.watch_support`` distinct points (and more than at the last
+        proof): the proof (``relocation.relocate``) if it has that support and
+        ``watch_inlier_fraction`` of the points, else None."""
+        watch, need = self.watch, self.config.kidnap.watch_support
+        if not watch.ready(need):
+            return None
+        pose = self.ekf.x[:3].copy()
+        z_acc, a_acc, R_acc = watch.merged(pose)
+        res = relocate(z_acc, a_acc, R_acc, watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
+        if not res.success or not self._watch_supported(res) or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
+            return None
+        return res
+
+    def _watch_supported(self, res) -> bool:
+        """Whether a relocation proof has the support a proof of thin scans needs
+        (``KidnapConfig.watch_support`` pairings and ``watch_inlier_fraction`` of its points)."""
+        c = self.config.kidnap
+        return res.support >= max(c.watch_support, c.watch_inlier_fraction * len(res.assoc))
+
+    def _watch_missed(self, scan: ScanAssociation) -> bool:
+        """Count this scan's misses of the features followed when the watch began
+        (``ThinScanWatch.count_misses``); whether they reach ``KidnapConfig.watch_misses``."""
+        limit, watch = self.config.kidnap.watch_misses, self.watch
+        if limit is None or not watch.active or not self.n_features:
+            return False
+        zhat, _, Hf = scan.predicted
+        s00, _, s11 = self.ekf.marginal_predicted_covariances(Hf)
+        watch.count_misses(self.table.handles, zhat, np.sqrt(np.stack([s00, s11], axis=1)), scan.assoc, scan.near,
+                           self.sensor.max_range, self.sensor.fov)
+        return watch.misses >= limit
+
+    def _lose_track_at_watch(self) -> None:
+        """Lose track on the watch's misses: the features mapped since it began (or since the
+        detector's evidence began, if earlier) were placed from the pose now doubted, and go at
+        once, so that the scans while lost cannot pair them where the filter believes it is.
+        The watch goes on, for the relocation (``_try_relocate``)."""
+        evidence = self.detector.born_before
+        since = self.watch.since if evidence is None else min(self.watch.since, evidence)
+        bad = np.flatnonzero(self.table.born >= since)
+        if len(bad):
+            self._remove(bad)
+        self._lose_track(keep_watch=True)
+        self._suspect_since = None  # removed already
+        self._lost_at_watch = True
+
+    def _lose_track(self, keep_watch: bool = False) -> None:
         self._suspect_since = self.detector.born_before
+        self._lost_at_watch = False
         self.lost = True
         self.relocation.begin()
-        if self.watch is not None:
+        if self.watch is not None and not keep_watch:
             self.watch.stop()
 
     def _heading_too_uncertain(self) -> bool:
@@ -506,10 +558,18 @@ class FeatureSLAM:
                 self.lost = False
                 self.relocation.end()
                 self.detector.reset()
+                if self.watch is not None:
+                    self.watch.stop()
                 if self.slip is not None:
                     self.slip.reset()  # the loss's accumulated correction is not this step's slip
                 return self._finish(z, attrs, R, scan, known_ids)
-        res = self.relocation.attempt(z, attrs, R, self.ekf, self.table.bars, self.rng, known_ids, self.table.true_ids)
+        res = self._watch_while_lost(z, attrs, R)
+        if res is None:
+            res = self.relocation.attempt(z, attrs, R, self.ekf, self.table.bars, self.rng, known_ids,
+                                          self.table.true_ids)
+            if res is not None and self._lost_at_watch and not self._watch_supported(res):
+                # lost through a narrow camera: its few points fit a look-alike place as well
+                res = None
         if res is None:
             return self._report(none, np.zeros(m, bool), lost=True)
         # A proof that lands where the filter already believed it was (within both uncertainties)
@@ -520,6 +580,21 @@ class FeatureSLAM:
         # (``proof_pose_std``), not the loose covariance the filter restarts with: against that
         # one, a short kidnap (half a metre, a quarter radian) would pass for a false alarm.
         return self._relocated(res, z, attrs, R, known_ids, self._moved(res))
+
+    def _watch_while_lost(self, z, attrs, R):
+        """A watch that lost track (``_lose_track_at_watch``) keeps this scan and proves its scans
+        (``_prove_watch``) until it expires; the proof, or None."""
+        watch = self.watch
+        if watch is None or not watch.active:
+            return None
+        if watch.expired(self.t):
+            watch.stop()
+            return None
+        watch.add(z, attrs, R, self.ekf.x[:3])
+        res = self._prove_watch()
+        if res is not None:
+            watch.stop()
+        return res
 
     def _moved(self, res) -> bool:
         """Whether relocation proof ``res`` lies beyond the false-alarm gate of the filter's pose

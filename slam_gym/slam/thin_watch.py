@@ -14,6 +14,18 @@ from the filter's pose that beats it is a kidnap seen through a narrow camera: t
 relocates there and removes the features it mapped since the miss. A scan pairing a feature
 mapped before the miss (the filter is where it believes), a proof at the filter's pose, or
 ``KidnapConfig.watch_scans`` steps end the watch.
+
+The same scans also weigh the features the filter followed when the watch began, those seen at
+least ``FOLLOWED_SEEN`` times (``KidnapConfig.watch_misses``). Where the pose is right and nothing hides them, they are seen
+again; a scan misses one when the map predicts it well inside the view (``INNER_RANGE``,
+``INNER_FOV`` of the sensor's range and field of view, by ``INNER_SD`` standard deviations of
+its predicted range and bearing), nothing pairs with it and no unpaired
+observation lies inside its new-feature gate (a pose a little off leaves one beside it). A robot
+carried off keeps missing all of them, scan after scan, from the place it believes it is in,
+while what it sees instead is mapped anew; the misses of a corner or an occluding wall come one
+or two at a time and the watch ends first. Enough misses in one watch lose track
+(``FeatureSLAM``), and the watch then goes on proving its scans against the map as it was, for
+the relocation.
 """
 
 from __future__ import annotations
@@ -21,6 +33,16 @@ from __future__ import annotations
 import numpy as np
 
 from .relocation import MapIndex
+
+# A followed feature is missed only where the map predicts it well inside the view: within this
+# share of the sensor's range and of its field of view (a narrow camera's edge, and the far end
+# of its range, lose features to a small pose error).
+INNER_RANGE = 0.8
+INNER_FOV = 0.7
+INNER_SD = 2.0
+# Only features seen at least this often are weighed: clutter paired once by chance is not a
+# feature the sensor will see again.
+FOLLOWED_SEEN = 5
 from .relocation_session import distinct_points, merge_scans, scan_in_world
 
 
@@ -29,7 +51,8 @@ class ThinScanWatch:
 
     Attributes: ``since`` (the step the watch began; features born from then on are not in
     ``index``), ``index`` (``relocation.MapIndex`` of the map then), ``scans`` (kept scans,
-    ``relocation_session.scan_in_world``). ``active`` while watching.
+    ``relocation_session.scan_in_world``), ``followed`` (handles of the features followed when
+    it began), ``misses`` (their misses so far, ``count_misses``). ``active`` while watching.
     """
 
     def __init__(self, length: int, merge_radius: float):
@@ -41,12 +64,14 @@ class ThinScanWatch:
     def active(self) -> bool:
         return self.since is not None
 
-    def start(self, step: int, index: MapIndex) -> None:
+    def start(self, step: int, index: MapIndex, followed=()) -> None:
         self.stop()
         self.since, self.index = step, index
+        self.followed = np.asarray(followed, dtype=np.int64)
 
     def stop(self) -> None:
-        self.since, self.index, self.scans, self._proved_with = None, None, [], 0
+        self.since, self.index, self.scans, self._proved_with, self._added = None, None, [], 0, 0
+        self.followed, self.misses = np.zeros(0, dtype=np.int64), 0
         self._points = np.zeros((0, 2))  # the kept scans' distinct points (``distinct_points``)
 
     def expired(self, step: int) -> bool:
@@ -59,19 +84,40 @@ class ThinScanWatch:
             scan = scan_in_world(z, attrs, R, pose)
             self.scans.append(scan)
             # The kept points are distinct already: only the new ones are tested against them.
+            before = len(self._points)
             points = np.vstack([self._points, scan[0]])
-            self._points = points[distinct_points(points, self.merge_radius, distinct=len(self._points))]
+            self._points = points[distinct_points(points, self.merge_radius, distinct=before)]
+            self._added += len(self._points) - before
 
     def ready(self, need: int) -> bool:
-        """Whether the kept scans hold at least ``need`` distinct points, and more than at the
-        last proof (a proof on the same points would say the same). The points are counted
+        """Whether the kept scans hold at least ``need`` distinct points, some of them new since
+        the last proof (a proof on the same points would say the same). The points are counted
         oldest first; ``merged`` keeps the newest of each cluster, so its count may differ by
         one where clusters chain."""
-        n = len(self._points)
-        if n < need or n <= self._proved_with:
+        if len(self._points) < need or self._added <= self._proved_with:
             return False
-        self._proved_with = n
+        self._proved_with = self._added
         return True
+
+    def count_misses(self, handles, zhat, zhat_sd, assoc, near, max_range: float, fov: float) -> int:
+        """Add the misses of one scan (module docstring) to ``misses`` and return them.
+
+        ``handles`` (n,) of the mapped features, ``zhat`` (n, 2) their predicted [range, bearing]
+        and ``zhat_sd`` (n, 2) its SD (from the pose's and the features' uncertainty: a feature
+        counts only if it lies inside by ``INNER_SD`` of them), ``assoc`` (m,) the scan's pairings
+        (map index or -1), ``near`` (m, n) bool: observation inside the feature's new-feature
+        gate."""
+        if not len(self.followed) or near is None:
+            return 0
+        idx = np.flatnonzero(np.isin(handles, self.followed))
+        inner = zhat[idx, 0] + INNER_SD * zhat_sd[idx, 0] <= INNER_RANGE * max_range
+        if fov < 2.0 * np.pi:
+            inner &= np.abs(zhat[idx, 1]) + INNER_SD * zhat_sd[idx, 1] <= 0.5 * INNER_FOV * fov
+        hit = np.isin(idx, assoc[assoc >= 0])
+        beside = near[assoc < 0][:, idx].any(axis=0)
+        n = int(np.count_nonzero(inner & ~hit & ~beside))
+        self.misses += n
+        return n
 
     def merged(self, pose):
         """The kept scans merged, in the robot frame at ``pose`` (``relocation_session.merge_scans``)."""
