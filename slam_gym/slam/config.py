@@ -328,8 +328,8 @@ class KidnapConfig:
         ``kidnap.KidnapDetector``); a scan is suspicious while it is at least this. None (the
         default): such scans are never suspicious. Through a 68-degree camera this evidence
         does not yet tell a kidnap from a filter drifting on its own: at 9 it finds 4 of the 12
-        kidnaps of ``benchmarks/cml_stress.py`` within 30 steps (the watch below 2) and
-        declares 52 losses, with 10 relocations, in its 144 episodes without a kidnap
+        kidnaps of ``benchmarks/cml_stress.py`` within 30 steps (the defaults 8) and
+        declares 45 losses, with 7 relocations, in its 144 episodes without a kidnap
         (``docs/results.md``, the ``thin_evidence`` variant).
     lost_rate : the share of expected features a lost robot re-finds by chance (below 0.2, the
         floor of the learned re-detection rate).
@@ -349,8 +349,12 @@ class KidnapConfig:
         unpaired observation inside its new-feature gate; ``thin_watch``) that lose track: the
         features mapped since the watch began are removed (placed from the wrong pose), the map
         is frozen, and the watch goes on proving its scans for the relocation. None: the
-        misses are not counted. At 10 it finds kidnaps seen through a 68-degree camera that
-        the watch's proof alone misses (``benchmarks/cml_stress.py``, ``docs/results.md``).
+        misses are not counted. At 10, 8 of the 12 kidnaps of ``benchmarks/cml_stress.py``
+        (68-degree camera) are found within 30 steps, against 2 by the watch's proof alone, with
+        no loss in its 144 episodes without a kidnap under JCBB (under NN one, of a filter gone
+        0.8 m and 0.8 rad off, relocated to within 0.02 m); 4 of the 8 are still lost at
+        the end of the episode, a few points through a narrow camera being too few for a proof
+        (``docs/results.md``, the ``no_misses`` variant).
     """
 
     min_observations: int = 3
