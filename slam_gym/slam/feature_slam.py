@@ -355,7 +355,8 @@ class FeatureSLAM:
         pose = self.ekf.x[:3].copy()
         z_acc, a_acc, R_acc = watch.merged(pose)
         res = relocate(z_acc, a_acc, R_acc, watch.index, self.sensor, self.config.relocation, self.rng, prior=pose)
-        if not res.success or not self._watch_supported(res) or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
+        if not res.success or not self._watch_supported(res) \
+                or self.relocation.mostly_archived(res.assoc, watch.index.n_joint):
             return None
         return res
 

@@ -16,16 +16,16 @@ mapped before the miss (the filter is where it believes), a proof at the filter'
 ``KidnapConfig.watch_scans`` steps end the watch.
 
 The same scans also weigh the features the filter followed when the watch began, those seen at
-least ``FOLLOWED_SEEN`` times (``KidnapConfig.watch_misses``). Where the pose is right and nothing hides them, they are seen
-again; a scan misses one when the map predicts it well inside the view (``INNER_RANGE``,
-``INNER_FOV`` of the sensor's range and field of view, by ``INNER_SD`` standard deviations of
-its predicted range and bearing), nothing pairs with it and no unpaired
+least ``FOLLOWED_SEEN`` times (``KidnapConfig.watch_misses``). Where the pose is right and
+nothing hides them, they are seen again. A scan misses one when the map predicts it well inside
+the view (``INNER_RANGE``, ``INNER_FOV`` of the sensor's range and field of view, by ``INNER_SD``
+standard deviations of its predicted range and bearing), nothing pairs with it, and no unpaired
 observation lies inside its new-feature gate (a pose a little off leaves one beside it). A robot
-carried off keeps missing all of them, scan after scan, from the place it believes it is in,
-while what it sees instead is mapped anew; the misses of a corner or an occluding wall come one
-or two at a time and the watch ends first. Enough misses in one watch lose track
-(``FeatureSLAM``), and the watch then goes on proving its scans against the map as it was, for
-the relocation.
+carried off keeps missing them, scan after scan, from the place it believes it is in, while
+what it sees instead is mapped anew; a corner or an occluding wall hides one now and then, and
+a pose gone uncertain widens its predictions past the margins. Enough misses in one watch lose
+track (``FeatureSLAM``), and the watch then goes on proving its scans against the map as it
+was, for the relocation.
 """
 
 from __future__ import annotations
@@ -33,17 +33,18 @@ from __future__ import annotations
 import numpy as np
 
 from .relocation import MapIndex
+from .relocation_session import distinct_points, merge_scans, scan_in_world
 
 # A followed feature is missed only where the map predicts it well inside the view: within this
 # share of the sensor's range and of its field of view (a narrow camera's edge, and the far end
-# of its range, lose features to a small pose error).
+# of its range, lose features to a small pose error), by this many SD of its predicted range and
+# bearing (an uncertain pose may have it outside).
 INNER_RANGE = 0.8
 INNER_FOV = 0.7
 INNER_SD = 2.0
 # Only features seen at least this often are weighed: clutter paired once by chance is not a
 # feature the sensor will see again.
 FOLLOWED_SEEN = 5
-from .relocation_session import distinct_points, merge_scans, scan_in_world
 
 
 class ThinScanWatch:
@@ -70,7 +71,7 @@ class ThinScanWatch:
         self.followed = np.asarray(followed, dtype=np.int64)
 
     def stop(self) -> None:
-        self.since, self.index, self.scans, self._proved_with, self._added = None, None, [], 0, 0
+        self.since, self.index, self.scans, self._proved_with = None, None, [], 0
         self.followed, self.misses = np.zeros(0, dtype=np.int64), 0
         self._points = np.zeros((0, 2))  # the kept scans' distinct points (``distinct_points``)
 
@@ -84,19 +85,18 @@ class ThinScanWatch:
             scan = scan_in_world(z, attrs, R, pose)
             self.scans.append(scan)
             # The kept points are distinct already: only the new ones are tested against them.
-            before = len(self._points)
             points = np.vstack([self._points, scan[0]])
-            self._points = points[distinct_points(points, self.merge_radius, distinct=before)]
-            self._added += len(self._points) - before
+            self._points = points[distinct_points(points, self.merge_radius, distinct=len(self._points))]
 
     def ready(self, need: int) -> bool:
-        """Whether the kept scans hold at least ``need`` distinct points, some of them new since
-        the last proof (a proof on the same points would say the same). The points are counted
+        """Whether the kept scans hold at least ``need`` distinct points, and more than at the
+        last proof (a proof on the same points would say the same). The points are counted
         oldest first; ``merged`` keeps the newest of each cluster, so its count may differ by
         one where clusters chain."""
-        if len(self._points) < need or self._added <= self._proved_with:
+        n = len(self._points)
+        if n < need or n <= self._proved_with:
             return False
-        self._proved_with = self._added
+        self._proved_with = n
         return True
 
     def count_misses(self, handles, zhat, zhat_sd, assoc, near, max_range: float, fov: float) -> int:
