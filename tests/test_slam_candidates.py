@@ -427,7 +427,7 @@ def test_a_narrow_sensor_kidnap_is_noticed_from_thin_scans_only_with_the_evidenc
     on, the filter is lost within a few scans even though the features it maps from the wrong
     pose pair from then on (born while the evidence built up, they do not vouch for it);
     without it, and without the thin-scan watch's misses, it never notices; with the misses
-    alone (the defaults), within ten scans. Empty scans count as misses too."""
+    alone (the defaults), within ten scans. Empty scans count in the evidence too."""
     from slam_gym.slam import SensorModel
 
     here = [np.array([2.0, 0.3]), np.array([2.5, -0.4])]

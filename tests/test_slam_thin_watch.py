@@ -167,6 +167,7 @@ def test_the_misses_of_the_features_followed_lose_track_after_a_kidnap():
         def check(t, slam, report, losses=losses):
             if report.lost and not losses:
                 losses.append(t)
+                assert slam.watch.active, "lost, but not at the watch"
                 assert (slam.table.born < slam.watch.since).all()
 
         _run(seed, 60, True, 560, on_step=check, watch_support=1000)
@@ -205,3 +206,25 @@ def test_a_miss_is_a_followed_feature_well_inside_the_view_unpaired_and_with_not
     assert watch.count_misses(handles, zhat, sd, assoc, None, 2.0, FOV) == 0
     watch.stop()
     assert watch.misses == 0 and not len(watch.followed)
+
+
+def test_a_loss_at_the_watch_ended_by_another_proof_ends_the_watch(monkeypatch):
+    """The watch's own proof made to fail while lost, a loss at its misses is ended by the
+    relocation session's proof instead: the watch ends with the loss, so its scans, placed from
+    the doubted pose, are never proved again, and the next scan neither relocates nor loses
+    track."""
+    prove = FeatureSLAM._prove_watch
+    monkeypatch.setattr(FeatureSLAM, "_prove_watch", lambda self: None if self.lost else prove(self))
+    ended = []
+
+    def check(t, slam, report):
+        if report.relocalized and not ended and t > KIDNAP:
+            ended.append(t)
+            assert not slam.watch.active and not slam._lost_at_watch
+            monkeypatch.setattr(FeatureSLAM, "_prove_watch", prove)
+            z = np.array([[1.9, 0.3]])  # standing still, one detection where nothing is mapped
+            after = slam.step(np.zeros(3), np.diag([1e-6] * 3), z, np.zeros((1, 2)), np.diag([1e-4, 1e-4]))
+            assert not after.relocalized and not after.lost
+
+    out, _, _ = _run(16, 60, True, 560, on_step=check)
+    assert ended, "no relocation by the session's proof after a loss at the watch"

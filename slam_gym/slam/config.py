@@ -354,7 +354,8 @@ class KidnapConfig:
         no loss in its 144 episodes without a kidnap under JCBB (under NN one, of a filter gone
         0.8 m and 0.8 rad off, relocated to within 0.02 m); 4 of the 8 are still lost at
         the end of the episode, a few points through a narrow camera being too few for a proof
-        (``docs/results.md``, the ``no_misses`` variant).
+        (``docs/results.md``, the ``no_misses`` variant). No effect with ``association="known"``
+        (which has no new-feature gates to tell a miss by).
     """
 
     min_observations: int = 3

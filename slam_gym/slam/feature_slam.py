@@ -370,8 +370,8 @@ class FeatureSLAM:
         """Count this scan's misses of the features followed when the watch began
         (``ThinScanWatch.count_misses``); whether they reach ``KidnapConfig.watch_misses``."""
         limit, watch = self.config.kidnap.watch_misses, self.watch
-        if limit is None or not watch.active or not self.n_features:
-            return False
+        if limit is None or not watch.active or not self.n_features or scan.refused:
+            return False  # (a scan whose pairings were refused says nothing of what it saw)
         zhat, _, Hf = scan.predicted
         s00, _, s11 = self.ekf.marginal_predicted_covariances(Hf)
         watch.count_misses(self.table.handles, zhat, np.sqrt(np.stack([s00, s11], axis=1)), scan.assoc, scan.near,
@@ -388,6 +388,9 @@ class FeatureSLAM:
         bad = np.flatnonzero(self.table.born >= since)
         if len(bad):
             self._remove(bad)
+        if since < self.watch.since:
+            # the watch's map held some of them: prove against the map without them
+            self.watch.index = self.relocation.map_index(self.ekf, self.table.bars)
         self._lose_track(keep_watch=True)
         self._suspect_since = None  # removed already
         self._lost_at_watch = True
@@ -556,11 +559,7 @@ class FeatureSLAM:
             # its wide gates let a few pairings fit by chance, and only a proof may end it.
             scan = self._associate(z, attrs, R, known_ids)
             if self._localised(scan):
-                self.lost = False
-                self.relocation.end()
-                self.detector.reset()
-                if self.watch is not None:
-                    self.watch.stop()
+                self._end_loss()
                 if self.slip is not None:
                     self.slip.reset()  # the loss's accumulated correction is not this step's slip
                 return self._finish(z, attrs, R, scan, known_ids)
@@ -581,6 +580,17 @@ class FeatureSLAM:
         # (``proof_pose_std``), not the loose covariance the filter restarts with: against that
         # one, a short kidnap (half a metre, a quarter radian) would pass for a false alarm.
         return self._relocated(res, z, attrs, R, known_ids, self._moved(res))
+
+    def _end_loss(self) -> None:
+        """The filter is localised again (by a proof, or at its own pose): the relocation's
+        index and held scans, the detector's evidence and any watch end with the loss (a watch
+        still running would prove its scans, placed from the doubted pose, once more)."""
+        self.lost = False
+        self._lost_at_watch = False
+        self.relocation.end()
+        self.detector.reset()
+        if self.watch is not None:
+            self.watch.stop()
 
     def _watch_while_lost(self, z, attrs, R):
         """A watch that lost track (``_lose_track_at_watch``) keeps this scan and proves its scans
@@ -612,9 +622,7 @@ class FeatureSLAM:
         if moved:
             self._restart_at(res)
             self._drop_features_born_lost()
-        self.lost = False
-        self.relocation.end()
-        self.detector.reset()
+        self._end_loss()
         # The proof may have used earlier scans; the update uses this scan only, associated afresh
         # at the relocated pose (so no observation is used twice).
         scan = self._associate(z, attrs, R, known_ids)
