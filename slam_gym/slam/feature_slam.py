@@ -325,11 +325,13 @@ class FeatureSLAM:
         if watch.expired(self.t):
             watch.stop()  # and this scan may begin the next watch
         if not watch.active:
-            if m == 0 or len(paired) or scan.refused or self.n_features < 2 or not self.detector.thin(m, n_exp) \
-                    or not self._followed(scan).any():
+            if m == 0 or len(paired) or scan.refused or self.n_features < 2 or not self.detector.thin(m, n_exp):
                 return None
-            followed = self._followed(scan) & (self.table.memory.n_seen >= FOLLOWED_SEEN)
-            watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars), self.table.handles[followed])
+            followed = self._followed(scan)
+            if not followed.any():
+                return None
+            weighed = followed & (self.table.memory.n_seen >= FOLLOWED_SEEN)
+            watch.start(self.t, self.relocation.map_index(self.ekf, self.table.bars), self.table.handles[weighed])
         watch.add(z, attrs, R, self.ekf.x[:3])
         res = self._prove_watch()
         if res is None:
