@@ -55,6 +55,11 @@ class FeatureTruth:
         """Book the features a step's ``report`` (``StepReport``) created from observations with
         ``true_ids`` (m,); returns the number of its pairings that were false (an observation of one
         true feature, or clutter, paired with a feature created from another)."""
+        return int(np.count_nonzero(self.observe_pairings(report, true_ids)))
+
+    def observe_pairings(self, report, true_ids: np.ndarray) -> np.ndarray:
+        """``observe``, pairing by pairing: (k,) bool, whether each of the step's pairings (in
+        observation order) was false."""
         handles = report.observation_handles
         new = report.new_feature.nonzero()[0]
         if len(new):
@@ -68,7 +73,7 @@ class FeatureTruth:
         origin = self._origin[handles[paired]]
         if self._landmark is not None:
             ids, origin = self._landmark[ids], self._landmark[origin]
-        return int(np.count_nonzero((ids < 0) | (origin != ids)))
+        return (ids < 0) | (origin != ids)
 
     def map_view(self, report, true_positions: np.ndarray) -> MapView:
         """The confirmed (seen at least twice) features of ``report`` with the true positions

@@ -276,6 +276,19 @@ class ReplayResult:
     summary: dict  # see ``replay``
     lost: np.ndarray  # (T,) bool: the filter believed itself lost after the step
     relocalized: np.ndarray  # (T,) bool: the step relocated the filter
+    paired_handles: list  # per step, (k,) the handles of the features its pairings paired
+    paired_wrong: list  # per step, (k,) bool: which of them were wrong (ground truth; all False without)
+    features_created: np.ndarray  # (T,) int: features created up to the step (handles below it)
+
+    @property
+    def pairings(self) -> np.ndarray:
+        """(T,) int: each step's pairings."""
+        return np.array([len(h) for h in self.paired_handles], dtype=np.intp)
+
+    @property
+    def wrong_pairings(self) -> np.ndarray:
+        """(T,) int: each step's wrong pairings (ground truth; 0 without)."""
+        return np.array([np.count_nonzero(w) for w in self.paired_wrong], dtype=np.intp)
 
 
 def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResult:
@@ -306,7 +319,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     slam.reset(trace.start_pose)
     truth = FeatureTruth(trace.true_features) if trace.has_truth else None
     poses, covariances, nees, errors, lost, relocalized = [], [], [], [], [], []
-    lost_steps = losses = relocations = pairings = false = 0
+    paired_handles, paired_wrong, created = [], [], np.zeros(len(trace.steps), np.intp)
+    lost_steps = losses = relocations = 0
     was_lost = False
     start = time.perf_counter()
     for k, s in enumerate(trace.steps):
@@ -323,9 +337,11 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         losses += report.lost and not was_lost
         was_lost = report.lost
         relocations += report.relocalized
+        paired_handles.append(report.observation_handles[report.associations >= 0])
+        created[k] = slam.table.next_handle
+        paired_wrong.append(np.zeros(len(paired_handles[-1]), bool) if truth is None
+                            else truth.observe_pairings(report, s.true_ids))
         if truth is not None:
-            false += truth.observe(report, s.true_ids)
-            pairings += report.n_paired
             err = metrics.pose_error(report.pose, s.true_pose)
             errors.append(math.hypot(err[0], err[1]))
             nees.append(metrics.nees(err, report.pose_cov))
@@ -342,13 +358,15 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         summary.update(pose_error_mean=float(np.mean(errors)), pose_error_max=float(np.max(errors)),
                        pose_error_final=float(errors[-1]), nees_median=float(np.median(nees)),
                        nees_p90=float(np.percentile(nees, 90)),
-                       wrong_pairings_percent=100.0 * false / max(pairings, 1))
+                       wrong_pairings_percent=100.0 * sum(int(np.count_nonzero(w)) for w in paired_wrong)
+                       / max(sum(len(h) for h in paired_handles), 1))
         if trace.true_features is not None:
             view = truth.map_view(report, trace.true_features)
             summary.update(map_error=metrics.map_rmse(view.positions, view.true_positions),
                            n_duplicate_features=metrics.n_duplicates(view.true_ids))
     return ReplayResult(np.array(poses).reshape(-1, 3), np.array(covariances).reshape(-1, 3, 3), summary,
-                        np.array(lost, dtype=bool), np.array(relocalized, dtype=bool))
+                        np.array(lost, dtype=bool), np.array(relocalized, dtype=bool), paired_handles, paired_wrong,
+                        created)
 
 
 def config_as_dict(config) -> dict:

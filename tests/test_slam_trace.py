@@ -52,6 +52,9 @@ def test_replay_of_a_recorded_episode_gives_the_live_estimates_exactly(tmp_path)
     assert 0.0 <= s["pose_error_final"] < 1.0 and s["nees_median"] > 0.0
     assert result.lost.shape == result.relocalized.shape == (STEPS + 1,)
     assert result.lost.sum() == s["lost_steps"] and result.relocalized.sum() == s["relocations"]
+    assert result.pairings.shape == result.wrong_pairings.shape == (STEPS + 1,)
+    assert result.pairings.sum() > 0 and (result.wrong_pairings <= result.pairings).all()
+    assert 100.0 * result.wrong_pairings.sum() / result.pairings.sum() == pytest.approx(s["wrong_pairings_percent"])
 
 
 def test_a_different_configuration_replays_differently_and_known_association_needs_true_ids(tmp_path):
@@ -82,6 +85,8 @@ def test_a_trace_without_ground_truth_saves_loads_and_replays_without_error_metr
     np.testing.assert_array_equal(result.poses, with_truth.poses)
     assert "map_error" not in result.summary and "nees_median" not in result.summary
     assert result.summary["n_features"] == with_truth.summary["n_features"]
+    np.testing.assert_array_equal(result.pairings, with_truth.pairings)
+    assert not result.wrong_pairings.any()
 
 
 def _rewrite(src: str, dst: str, **changes) -> None:

@@ -45,3 +45,19 @@ def test_kidnap_sets_the_robot_down_on_its_own_mapped_route(tmp_path):
     assert sum(i in seen_before for i in seen_after) >= 2
     # the plan driver carries on along the route from there, not into a wall towards its old waypoint
     assert math.hypot(*(poses[-1, :2] - after[:2])) > 0.3
+
+
+def test_a_loss_is_judged_by_its_pairings_with_features_mapped_before_the_kidnap():
+    """``_old_pairings``: from a wrong pose the filter maps what it sees and pairs it again
+    rightly; only the pairings with features created before the kidnap (handles below
+    ``features_created`` then) count, with their own wrong ones."""
+    from slam_gym.slam_trace import ReplayResult
+
+    stress = _cml_stress()
+    handles = [np.array([1, 7]), np.array([8, 9]), np.array([2, 3, 9]), np.array([], dtype=np.int64)]
+    wrong = [np.array([True, False]), np.array([False, False]), np.array([False, True, True]), np.zeros(0, bool)]
+    result = ReplayResult(np.zeros((4, 3)), np.zeros((4, 3, 3)), {}, np.zeros(4, bool), np.zeros(4, bool),
+                          handles, wrong, np.array([5, 8, 10, 10]))
+    assert stress._old_pairings(result, slice(0, 4), 5) == (3, 2)
+    assert stress._old_pairings(result, slice(1, 2), 5) == (0, 0)  # all with features mapped since
+    assert result.pairings.tolist() == [2, 2, 3, 0] and result.wrong_pairings.tolist() == [1, 0, 2, 0]

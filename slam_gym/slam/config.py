@@ -426,6 +426,11 @@ class RelocationConfig:
         instead of matched; None or 0: the live map alone.
     archive_std : SD (m) added to each archived position: forgotten estimates stop being
         corrected while the live map still is.
+    submap : while lost, a second filter maps what the robot sees from the pose of the loss,
+        and its features seen twice (the ``lost_submap.MAX_POINTS`` last seen) are proved as one
+        scan when the held scans fail (``lost_submap``: a narrow camera passes one or two
+        features a scan, too few for a proof however long it drives); not with
+        ``association="known"``. False: the held scans only.
     """
 
     enabled: bool = True
@@ -446,6 +451,7 @@ class RelocationConfig:
     merge_radius: float = 0.15
     archive: int | None = 500
     archive_std: float = 0.1
+    submap: bool = True
 
     def __post_init__(self) -> None:
         flag("relocation.enabled", self.enabled)
@@ -467,6 +473,7 @@ class RelocationConfig:
         if self.archive is not None:
             integer("relocation.archive", self.archive, 0)
         number("relocation.archive_std", self.archive_std, 0.0)
+        flag("relocation.submap", self.submap)
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,12 @@ Choices the papers leave open, written down here:
   the miss are removed at once; the watch goes on proving its scans for the relocation, and
   any other proof of this loss needs the watch's support: a few points through a narrow camera
   fit a look-alike place).
+- While lost, a second filter with no relocation of its own maps what the robot sees from the pose
+  of the loss (``lost_submap.py``, ``RelocationConfig.submap``); when the held scans fail to
+  relocate, its twice-seen features are proved as one scan, so that a narrow camera passing one
+  or two features a scan is relocated once it has passed enough of them. It restarts where its
+  heading SD passes ``GateConfig.split_heading_sd`` (its features' geometry too uncertain for a
+  proof) and ends with the loss.
 - Memory: see ``memory.py`` (features without a freshness function are permanent; the limit is
   never exceeded, new features are refused when nothing is eligible to forget).
 - Relocation with ``association="nn"`` still proves hypotheses with JCBB; with "known" it fits the pose
@@ -97,6 +103,7 @@ Choices the papers leave open, written down here:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -112,6 +119,7 @@ from .ekf import FeatureEKF
 from .feature_table import FeatureTable
 from .geometry import range_bearing
 from .kidnap import KidnapDetector
+from .lost_submap import submap_points, submap_scan
 from .noise_adaptation import SensorNoiseScale
 from . import kidnap_evidence, map_maintenance, persistence
 from .relocation import relocate
@@ -185,6 +193,9 @@ class FeatureSLAM:
         self._clutter_shares = None
         self._scan_size = 0.0  # running mean of the detections per scan (``CandidateConfig.clutter_share``)
         self.watch = None
+        self._submap = None  # the map built while lost (``_start_submap``)
+        self._submap_born = -1  # the step it began
+        self._submap_tried = ()
         if c.relocation.enabled and c.kidnap.watch_scans is not None:
             self.watch = ThinScanWatch(c.kidnap.watch_scans, c.relocation.merge_radius)
         self.t = 0
@@ -225,6 +236,7 @@ class FeatureSLAM:
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
+        given = (u, Q, R, bumped, contacts)  # what the map built while lost is given (``_step_submap``)
         R = self.noise.scaled(R)
         self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
         self.t += 1
@@ -247,6 +259,7 @@ class FeatureSLAM:
         self._clutter_shares = self._persistence(u, Q, z, R)
         m = len(z)
         if self.lost:
+            self._step_submap(z, attrs, *given)
             return self._try_relocate(z, attrs, R, known_ids)
         if m and self.n_features and self._heading_too_uncertain() and not self._split_heading(z, attrs, R, known_ids):
             # pairings at some heading, none dominant: neither an update nor a feature placed from there
@@ -296,6 +309,7 @@ class FeatureSLAM:
                 self.detector.learn(n_exp, n_hit)
             if self.detector.update(suspicious, self.t):
                 self._lose_track()
+                self._step_submap(z, attrs, *given)
                 return self._try_relocate(z, attrs, R, known_ids)
         if suspicious:
             # Hold: a scan that may come from a kidnap must not touch the map.
@@ -404,6 +418,42 @@ class FeatureSLAM:
         self.relocation.begin()
         if self.watch is not None and not keep_watch:
             self.watch.stop()
+        self._start_submap()
+
+    def _start_submap(self) -> None:
+        """Begin the map built while lost (``lost_submap``) at the filter's pose, with the sensor
+        noise scale it has learnt (``RelocationConfig.submap``; not with ids known)."""
+        c = self.config
+        self._submap = None
+        if not c.relocation.submap or c.association == "known":
+            return
+        self._submap = FeatureSLAM(_submap_config(c), self.rng.spawn(1)[0])
+        self._restart_submap(self.ekf.x[:3], self.noise.scale, self._contacts)
+        # started after this step's prediction: this step's motion is in its pose already
+        self._submap_born = self.t
+
+    def _restart_submap(self, pose, noise_scale: float, contacts) -> None:
+        """(Re)start the map built while lost at ``pose``, with the sensor noise scale and the
+        bumper contacts the robot has."""
+        sub = self._submap
+        sub.reset(pose)
+        sub.noise.scale = noise_scale
+        sub._contacts = contacts
+        self._submap_tried = ()  # handles of the points of the last proof (``_submap_proof``)
+
+    def _step_submap(self, z, attrs, u, Q, R, bumped, contacts) -> None:
+        """Give the map built while lost this step's raw inputs (its own bumper and slip models
+        apply them)."""
+        sub = self._submap
+        if sub is None:
+            return
+        if self.t == self._submap_born:
+            u, Q = np.zeros(3), np.zeros((3, 3))
+        sub.step(u, Q, z, attrs, R, bumped=bumped, contacts=contacts)
+        limit = self.config.gates.split_heading_sd
+        if limit is not None and sub.ekf.P[2, 2] > limit * limit:
+            # its features no longer hold their geometry well enough for a proof: start afresh here
+            self._restart_submap(sub.ekf.x[:3], sub.noise.scale, sub._contacts)
 
     def _heading_too_uncertain(self) -> bool:
         limit = self.config.gates.split_heading_sd
@@ -569,6 +619,8 @@ class FeatureSLAM:
         if res is None:
             res = self.relocation.attempt(z, attrs, R, self.ekf, self.table.bars, self.rng, known_ids,
                                           self.table.true_ids)
+            if res is None:
+                res = self._submap_proof()
             if res is not None and self._lost_at_watch and not self._watch_supported(res):
                 # lost through a narrow camera: its few points fit a look-alike place as well
                 res = None
@@ -583,12 +635,27 @@ class FeatureSLAM:
         # one, a short kidnap (half a metre, a quarter radian) would pass for a false alarm.
         return self._relocated(res, z, attrs, R, known_ids, self._moved(res))
 
+    def _submap_proof(self):
+        """Relocation on the map built while lost (``lost_submap``): its features seen twice, as
+        a scan from its pose, proved against the map as it was at the loss; the proof, or None.
+        Tried once that map holds the points a proof needs, and again only on other points."""
+        sub = self._submap
+        if sub is None:
+            return None
+        keep = submap_points(sub.table.memory.n_seen, sub.table.memory.last_seen)
+        tried, self._submap_tried = self._submap_tried, tuple(sub.table.handles[keep].tolist())
+        if len(keep) < self.config.relocation.min_support or self._submap_tried == tried:
+            return None  # too few points, or the same ones as the last proof (it would say the same)
+        z, attrs, R = submap_scan(sub.ekf, sub.table.bars, keep)
+        return self.relocation.attempt_points(z, attrs, R, self.ekf, self.table.bars, self.rng, sub.ekf.x[:3].copy())
+
     def _end_loss(self) -> None:
         """The filter is localised again (by a proof, or at its own pose): the relocation's
         index and held scans, the detector's evidence and any watch end with the loss (a watch
         still running would prove its scans, placed from the doubted pose, once more)."""
         self.lost = False
         self._lost_at_watch = False
+        self._submap = None
         self.relocation.end()
         self.detector.reset()
         if self.watch is not None:
@@ -864,3 +931,9 @@ def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     elif association == "known":
         raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
     return u, Q, z, attrs, R, known_ids
+
+
+def _submap_config(c: FeatureSLAMConfig) -> FeatureSLAMConfig:
+    """The configuration of the map built while lost: the filter's, with no relocation (nor kidnap
+    detection) of its own."""
+    return dataclasses.replace(c, relocation=dataclasses.replace(c.relocation, enabled=False, submap=False))

@@ -78,17 +78,26 @@ class RelocationSession:
         identities (``identified``; ``known_ids`` (m,) of the scan, ``true_ids`` of the map): the
         pose fitted to the identified live features.
         """
+        if self.identified:
+            if self._index is None:
+                self._index = self.map_index(ekf, bars)
+            res = relocate_known(z, known_association(known_ids, true_ids), self._index, self.config)
+            return res if res.success and not self.mostly_archived(res.assoc, ekf.n_features) else None
+        self.hold(z, attrs, R, ekf.x[:3])
+        z_acc, a_acc, R_acc = merge_scans(self.scans, ekf.x[:3], self.config.merge_radius)
+        return self.attempt_points(z_acc, a_acc, R_acc, ekf, bars, rng, ekf.x[:3])
+
+    def attempt_points(self, z, attrs, R, ekf: FeatureEKF, bars: BarMap, rng: np.random.Generator,
+                       prior) -> RelocationResult | None:
+        """One guess-and-proof attempt on points ``z`` (k, 2) [range, bearing] with bars ``attrs``
+        (k, 2) and noise ``R`` ((2, 2) or (k, 2, 2)) seen from one pose, ``prior`` the filter's
+        belief of that pose, proved alongside the guesses (``relocation.relocate``): the held
+        scans merged (``attempt``), or the map built while lost (``lost_submap``). None if it
+        fails or rests mostly on archived features."""
         if self._index is None:
             self._index = self.map_index(ekf, bars)
-        if self.identified:
-            res = relocate_known(z, known_association(known_ids, true_ids), self._index, self.config)
-        else:
-            self.hold(z, attrs, R, ekf.x[:3])
-            z_acc, a_acc, R_acc = merge_scans(self.scans, ekf.x[:3], self.config.merge_radius)
-            res = relocate(z_acc, a_acc, R_acc, self._index, self.sensor, self.config, rng, prior=ekf.x[:3].copy())
-        if not res.success or self.mostly_archived(res.assoc, ekf.n_features):
-            return None
-        return res
+        res = relocate(z, attrs, R, self._index, self.sensor, self.config, rng, prior=np.array(prior, dtype=float))
+        return res if res.success and not self.mostly_archived(res.assoc, ekf.n_features) else None
 
     def end(self) -> None:
         """Forget the index and the held scans: the robot is localised again."""
