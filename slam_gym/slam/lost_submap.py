@@ -13,8 +13,10 @@ position as noise, are proved against the map as it was at the loss (``relocatio
 the same guess and proof as for one scan). The proof's pose is then the robot's pose in the map.
 
 The relative positions of the features share the second filter's pose error, which the proof
-takes as independent noise per point: the gates of the proof are then a little loose for a
-hypothesis whose points move together, never tight.
+takes as independent noise per point. The proof fits the pose to its pairings (a rigid fit), and
+that fit takes up the shared part of the error, so what is left at each point is less than its
+marginal covariance says: the proof's gates are looser than they need be, which the support and
+ambiguity tests of the proof then have to make up for.
 """
 
 from __future__ import annotations
