@@ -191,7 +191,8 @@ def test_a_miss_is_a_followed_feature_well_inside_the_view_unpaired_and_with_not
     """``count_misses``: of four followed features, one paired, one with an unpaired observation
     in its new-feature gate, one predicted near the edge of the view (by two SD of its bearing),
     one well inside and alone: one miss. Unfollowed features never count, nor any without the
-    gates (``near`` None)."""
+    gates (``near`` None), nor any through a sensor that sees all around (behind its walls a
+    feature is predicted in view wherever it is)."""
     watch = ThinScanWatch(length=60, merge_radius=0.15)
     watch.start(0, index=None, followed=[10, 11, 12, 13])
     handles = np.array([10, 11, 12, 13, 14])
@@ -204,6 +205,8 @@ def test_a_miss_is_a_followed_feature_well_inside_the_view_unpaired_and_with_not
     assert watch.count_misses(handles, zhat, sd, assoc, near, 2.0, FOV) == 1
     assert watch.misses == 1
     assert watch.count_misses(handles, zhat, sd, assoc, None, 2.0, FOV) == 0
+    assert watch.count_misses(handles, zhat, sd, assoc, near, 2.0, 2.0 * np.pi) == 0
+    assert watch.misses == 1
     watch.stop()
     assert watch.misses == 0 and not len(watch.followed)
 

@@ -349,13 +349,12 @@ class KidnapConfig:
         unpaired observation inside its new-feature gate; ``thin_watch``) that lose track: the
         features mapped since the watch began are removed (placed from the wrong pose), the map
         is frozen, and the watch goes on proving its scans for the relocation. None: the
-        misses are not counted. At 10, 8 of the 12 kidnaps of ``benchmarks/cml_stress.py``
-        (68-degree camera) are found within 30 steps, against 2 by the watch's proof alone, with
-        no loss in its 144 episodes without a kidnap under JCBB (under NN one, of a filter gone
-        0.8 m and 0.8 rad off, relocated to within 0.02 m); 4 of the 8 are still lost at
-        the end of the episode, a few points through a narrow camera being too few for a proof
-        (``docs/results.md``, the ``no_misses`` variant). No effect with ``association="known"``
-        (which has no new-feature gates to tell a miss by).
+        misses are not counted. At 10, 9 of the 12 kidnaps of ``benchmarks/cml_stress.py``
+        (68-degree camera) are found within 30 steps, against 2 without the misses, with no
+        loss in its 144 episodes without a kidnap under JCBB (under NN one, of a filter gone
+        0.8 m and 0.8 rad off, relocated) (``docs/results.md``, the ``no_misses`` variant). No
+        effect with ``association="known"`` (which has no new-feature gates to tell a miss by),
+        nor through a sensor that sees all around (``ThinScanWatch.count_misses``).
     """
 
     min_observations: int = 3

@@ -16,7 +16,8 @@ mapped before the miss (the filter is where it believes), a proof at the filter'
 ``KidnapConfig.watch_scans`` steps end the watch.
 
 The same scans also weigh the features the filter followed when the watch began, those seen at
-least ``FOLLOWED_SEEN`` times (``KidnapConfig.watch_misses``). Where the pose is right and
+least ``FOLLOWED_SEEN`` times (``KidnapConfig.watch_misses``; through a camera narrower than a
+full turn: all around, the features behind walls are predicted in view wherever the robot is). Where the pose is right and
 nothing hides them, they are seen again. A scan misses one when the map predicts it well inside
 the view (``INNER_RANGE``, ``INNER_FOV`` of the sensor's range and field of view, by ``INNER_SD``
 standard deviations of its predicted range and bearing), nothing pairs with it, and no unpaired
@@ -106,13 +107,15 @@ class ThinScanWatch:
         and ``zhat_sd`` (n, 2) its SD (from the pose's and the features' uncertainty: a feature
         counts only if it lies inside by ``INNER_SD`` of them), ``assoc`` (m,) the scan's pairings
         (map index or -1), ``near`` (m, n) bool: observation inside the feature's new-feature
-        gate."""
-        if not len(self.followed) or near is None:
+        gate. Nothing counts through a sensor that sees all around (``fov`` of a full turn): the
+        features behind its walls are predicted inside its view wherever it is (a tour under a
+        memory cap, whose scans pair nothing in a room the map forgot, lost track on one hidden
+        behind the robot), and its scans are rarely thin but where the map holds little."""
+        if not len(self.followed) or near is None or fov >= 2.0 * np.pi:
             return 0
         idx = np.flatnonzero(np.isin(handles, self.followed))
         inner = zhat[idx, 0] + INNER_SD * zhat_sd[idx, 0] <= INNER_RANGE * max_range
-        if fov < 2.0 * np.pi:
-            inner &= np.abs(zhat[idx, 1]) + INNER_SD * zhat_sd[idx, 1] <= 0.5 * INNER_FOV * fov
+        inner &= np.abs(zhat[idx, 1]) + INNER_SD * zhat_sd[idx, 1] <= 0.5 * INNER_FOV * fov
         hit = np.isin(idx, assoc[assoc >= 0])
         beside = near[assoc < 0][:, idx].any(axis=0)
         n = int(np.count_nonzero(inner & ~hit & ~beside))
