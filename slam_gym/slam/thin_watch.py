@@ -108,9 +108,9 @@ class ThinScanWatch:
         counts only if it lies inside by ``INNER_SD`` of them), ``assoc`` (m,) the scan's pairings
         (map index or -1), ``near`` (m, n) bool: observation inside the feature's new-feature
         gate. Nothing counts through a sensor that sees all around (``fov`` of a full turn): the
-        features behind its walls are predicted inside its view wherever it is (a tour under a
-        memory cap, whose scans pair nothing in a room the map forgot, lost track on one hidden
-        behind the robot), and its scans are rarely thin but where the map holds little."""
+        features behind its walls are predicted inside its view wherever it is, and its scans
+        are thin only where the map holds little (under a memory cap, in a room the map has
+        forgotten, a feature hidden behind the robot would be missed scan after scan)."""
         if not len(self.followed) or near is None or fov >= 2.0 * np.pi:
             return 0
         idx = np.flatnonzero(np.isin(handles, self.followed))
