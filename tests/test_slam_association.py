@@ -8,7 +8,8 @@ import pytest
 from scipy.stats import chi2
 
 from references import exhaustive_jc
-from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, individual_d2, individual_test,
+from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, drop_ambiguous_individual,
+                                       individual_d2, individual_test,
                                        is_one_to_one, joint_d2, known_association, nearest_neighbour, point_distance_var,
                                        unary_test)
 from slam_gym.slam.jcbb import jcbb
@@ -178,6 +179,74 @@ def test_drop_ambiguous_nulls_a_pairing_a_detection_beside_it_explains_as_well(o
     if dropped:
         expected[expected == 3] = -1
     np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, res.assoc, 4.0), expected)
+
+
+@pytest.mark.parametrize("offset,dropped", [(0.04, True), (0.08, False)])
+def test_nearest_neighbour_leaves_out_a_pairing_a_twin_explains_as_well(offset, dropped):
+    """The twin of feature 3 as above, with nearest neighbour. Individually, without the common
+    pose error the other pairings pin down, the twin's distance is within 4 of the nearest's at
+    4 cm, and that pairing is left out; at 8 cm the twin is still individually compatible but
+    more than 4 farther, and nearest neighbour keeps its pick."""
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+    ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+    ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, offset]])), np.diag([1e-8, 1e-10]))
+    zhat, S_pred = build_problem(ekf)
+    z = observe_from(np.array([0.0, 0.02, 0.0]), np.stack([np.full(7, 2.0), ys], axis=1))
+    d2, ok = individual_test(z, zhat, S_pred, R_env, 0.99)
+    assert ok[3, 3] and ok[3, 7] and ok.sum() == 8
+    nn = nearest_neighbour(d2, ok)
+    np.testing.assert_array_equal(nn, np.arange(7))
+    expected = np.arange(7)
+    if dropped:
+        expected[3] = -1
+    np.testing.assert_array_equal(drop_ambiguous_individual(d2, ok, nn, 4.0), expected)
+
+
+def test_nearest_neighbour_leaves_out_a_pairing_a_detection_beside_it_explains_as_well():
+    """The row of features and a spurious detection 1 cm beside observation 3: nearest neighbour
+    pairs the closer of the two with feature 3, and that pairing is left out; the others stay."""
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+    ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+    zhat, S_pred = build_problem(ekf)
+    pose = np.array([0.0, 0.02, 0.0])
+    z = observe_from(pose, np.stack([np.full(7, 2.0), ys], axis=1))
+    z = np.vstack([z, observe_from(pose, np.array([[2.0, ys[3] + 0.01]]))])
+    d2, ok = individual_test(z, zhat, S_pred, R_env, 0.99)
+    assert ok[3, 3] and ok[7, 3] and ok.sum() == 8
+    nn = nearest_neighbour(d2, ok)
+    assert 3 in nn[[3, 7]]
+    np.testing.assert_array_equal(drop_ambiguous_individual(d2, ok, nn, 4.0), [0, 1, 2, -1, 4, 5, 6, -1])
+
+
+@pytest.mark.parametrize("offset,dropped", [(0.02, True), (0.08, False)])
+@pytest.mark.parametrize("method", ["jcbb", "nn"])
+def test_drop_ambiguous_nulls_two_pairings_that_could_exchange(method, offset, dropped):
+    """The twin of feature 3 ``offset`` metres beside it, and both seen: observations 3 and 7 are
+    each compatible with both features, and every hypothesis pairs each with one. At 2 cm
+    the exchanged pairing costs under 4 (jointly for JCBB, in summed individual distances for
+    nearest neighbour): which twin each observation saw is a guess, and both pairings are left
+    out; at 8 cm the exchange costs more and both stay."""
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+    ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+    ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, offset]])), np.diag([1e-8, 1e-10]))
+    zhat, S_pred = build_problem(ekf)
+    pts = np.vstack([np.stack([np.full(7, 2.0), ys], axis=1), [[2.0, offset]]])
+    z = observe_from(np.array([0.0, 0.02, 0.0]), pts)
+    d2, ok = individual_test(z, zhat, S_pred, R_env, 0.99)
+    assert ok[3, 7] and ok[7, 3] and ok.sum() == 10
+    if method == "jcbb":
+        chosen = jcbb(z, zhat, S_pred, R_env, ok, 0.95).assoc
+        out = drop_ambiguous(z, zhat, S_pred, R_env, ok, chosen, 4.0)
+    else:
+        chosen = nearest_neighbour(d2, ok)
+        out = drop_ambiguous_individual(d2, ok, chosen, 4.0)
+    others = [0, 1, 2, 4, 5, 6]
+    np.testing.assert_array_equal(chosen[others], others)
+    assert set(chosen[[3, 7]].tolist()) == {3, 7}  # at 2 cm nearest neighbour exchanges them
+    expected = np.arange(8)
+    if dropped:
+        expected[[3, 7]] = -1
+    np.testing.assert_array_equal(out, expected)
 
 
 def random_instance(rng, m, c):

@@ -77,10 +77,12 @@ class GateConfig:
         individual gate of every mapped feature; between the two gates it is ambiguous, which
         keeps the tail of the individual gate from duplicating features: it is kept as a
         candidate (``CandidateConfig``) if no individual gate holds it, else dropped.
-    ambiguity_margin : a JCBB pairing that another mapped feature, or another unpaired
-        observation, explains within this joint chi-square distance is left out
-        (``association.drop_ambiguous``: twin corners of a door jamb, a spurious detection beside a
-        landmark); None keeps every pairing.
+    ambiguity_margin : a pairing that another mapped feature, another unpaired observation, or
+        an exchange with another pairing explains within this chi-square distance is left out
+        (``association.drop_swappable``: twin corners of a door jamb, a spurious detection beside
+        a landmark). The distance is the hypothesis' joint one with JCBB
+        (``association.drop_ambiguous``), the sum of its individual ones with nearest neighbour
+        (``association.drop_ambiguous_individual``). None keeps every pairing.
     max_nodes : JCBB search nodes per scan; bounds the worst case, the result is then the best
         hypothesis found.
     chance_limit : a scan's pairings are refused (all of them left unpaired) when the sensor's
@@ -592,8 +594,9 @@ class FeatureSLAMConfig:
 
     Parameters
     ----------
-    association : "jcbb" (joint compatibility branch and bound), "nn" (nearest neighbour) or
-        "known" (simulator identities, the first paper's baseline).
+    association : "jcbb" (joint compatibility branch and bound), "nn" (nearest neighbour, each
+        observation individually; both leave out the pairings ``gates.ambiguity_margin`` finds
+        ambiguous) or "known" (simulator identities, the first paper's baseline).
     sensor : the sensor model the filter assumes; None: the default ``SensorModel()`` standalone,
         and in the environment the model of the simulated feature sensor.
     gates, clutter, candidates, merge, memory, kidnap, relocation, slip, noise : the groups above
