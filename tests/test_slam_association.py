@@ -8,8 +8,7 @@ import pytest
 from scipy.stats import chi2
 
 from references import exhaustive_jc
-from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, drop_ambiguous_individual,
-                                       individual_d2, individual_test,
+from slam_gym.slam.association import (binary_d2, chance_fits, chi2_threshold, drop_ambiguous, individual_d2, individual_test,
                                        is_one_to_one, joint_d2, known_association, nearest_neighbour, point_distance_var,
                                        unary_test)
 from slam_gym.slam.jcbb import jcbb
@@ -183,10 +182,9 @@ def test_drop_ambiguous_nulls_a_pairing_a_detection_beside_it_explains_as_well(o
 
 @pytest.mark.parametrize("offset,dropped", [(0.04, True), (0.08, False)])
 def test_nearest_neighbour_leaves_out_a_pairing_a_twin_explains_as_well(offset, dropped):
-    """The twin of feature 3 as above, with nearest neighbour. Individually, without the common
-    pose error the other pairings pin down, the twin's distance is within 4 of the nearest's at
-    4 cm, and that pairing is left out; at 8 cm the twin is still individually compatible but
-    more than 4 farther, and nearest neighbour keeps its pick."""
+    """The twin of feature 3 as above, with nearest neighbour: it picks feature 3 for
+    observation 3, and that pairing is left out at 4 cm and kept at 8 cm, as with JCBB (the
+    swaps are scored jointly, so the other pairings pin down the common pose error)."""
     R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
     ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
     ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, offset]])), np.diag([1e-8, 1e-10]))
@@ -199,7 +197,7 @@ def test_nearest_neighbour_leaves_out_a_pairing_a_twin_explains_as_well(offset, 
     expected = np.arange(7)
     if dropped:
         expected[3] = -1
-    np.testing.assert_array_equal(drop_ambiguous_individual(d2, ok, nn, 4.0), expected)
+    np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, nn, 4.0), expected)
 
 
 def test_nearest_neighbour_leaves_out_a_pairing_a_detection_beside_it_explains_as_well():
@@ -215,7 +213,23 @@ def test_nearest_neighbour_leaves_out_a_pairing_a_detection_beside_it_explains_a
     assert ok[3, 3] and ok[7, 3] and ok.sum() == 8
     nn = nearest_neighbour(d2, ok)
     assert 3 in nn[[3, 7]]
-    np.testing.assert_array_equal(drop_ambiguous_individual(d2, ok, nn, 4.0), [0, 1, 2, -1, 4, 5, 6, -1])
+    np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R_env, ok, nn, 4.0), [0, 1, 2, -1, 4, 5, 6, -1])
+
+
+def test_drop_ambiguous_keeps_a_row_of_features_under_a_wide_pose_uncertainty():
+    """Seven features 0.5 m apart, seen exactly where predicted, from a pose with 0.3-0.5 m and
+    0.1-0.2 rad of uncertainty: each observation's individual gate holds its neighbours, so
+    nearest neighbour could pick either, but shifting or exchanging one pairing breaks the common
+    pose error, and no pairing is left out."""
+    for std in [(0.3, 0.3, 0.01), (0.3, 0.3, 0.1), (0.5, 0.5, 0.2)]:
+        ekf, ys = row_of_features(pose_std=std)
+        zhat, S_pred = build_problem(ekf)
+        z = observe_from(np.zeros(3), np.stack([np.full(7, 2.0), ys], axis=1))
+        d2, ok = individual_test(z, zhat, S_pred, R, 0.99)
+        assert ok.sum() > 7
+        nn = nearest_neighbour(d2, ok)
+        np.testing.assert_array_equal(nn, np.arange(7))
+        np.testing.assert_array_equal(drop_ambiguous(z, zhat, S_pred, R, ok, nn, 4.0), np.arange(7))
 
 
 @pytest.mark.parametrize("offset,dropped", [(0.02, True), (0.08, False)])
@@ -223,9 +237,8 @@ def test_nearest_neighbour_leaves_out_a_pairing_a_detection_beside_it_explains_a
 def test_drop_ambiguous_nulls_two_pairings_that_could_exchange(method, offset, dropped):
     """The twin of feature 3 ``offset`` metres beside it, and both seen: observations 3 and 7 are
     each compatible with both features, and every hypothesis pairs each with one. At 2 cm
-    the exchanged pairing costs under 4 (jointly for JCBB, in summed individual distances for
-    nearest neighbour): which twin each observation saw is a guess, and both pairings are left
-    out; at 8 cm the exchange costs more and both stay."""
+    the exchange costs under 4 in joint chi-square: which twin each observation saw is a guess,
+    and both pairings are left out; at 8 cm the exchange costs more and both stay."""
     R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
     ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
     ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, offset]])), np.diag([1e-8, 1e-10]))
@@ -239,7 +252,7 @@ def test_drop_ambiguous_nulls_two_pairings_that_could_exchange(method, offset, d
         out = drop_ambiguous(z, zhat, S_pred, R_env, ok, chosen, 4.0)
     else:
         chosen = nearest_neighbour(d2, ok)
-        out = drop_ambiguous_individual(d2, ok, chosen, 4.0)
+        out = drop_ambiguous(z, zhat, S_pred, R_env, ok, chosen, 4.0)
     others = [0, 1, 2, 4, 5, 6]
     np.testing.assert_array_equal(chosen[others], others)
     assert set(chosen[[3, 7]].tolist()) == {3, 7}  # at 2 cm nearest neighbour exchanges them

@@ -7,8 +7,7 @@ IEEE Trans. Robotics and Automation 17(6), 2001:
 - binary test on pairwise geometry (distance between two observed points vs between two features),
 - joint compatibility (Mahalanobis distance of the stacked innovation of a whole hypothesis, with
   the map's cross-covariances) and its chi-square gates,
-- the removal of pairings a twin feature explains as well (``drop_ambiguous``, and
-  ``drop_ambiguous_individual`` for nearest neighbour),
+- the removal of pairings a twin feature explains as well (``drop_ambiguous``),
 - the nearest-neighbour and known-identity baselines.
 
 The search over hypotheses, JCBB, is in ``slam_gym.slam.jcbb``.
@@ -179,53 +178,26 @@ def chance_fits(log_det_S: float, k: int, density: float, confidence: float) -> 
 
 
 def drop_ambiguous(z, zhat, S_pred, R, compatible, assoc, margin: float, scores=None) -> np.ndarray:
-    """Null the pairings of a jointly compatible hypothesis that another feature, or another
-    observation, explains about as well.
+    """Null the pairings of a hypothesis that another feature, another observation, or an
+    exchange with another pairing explains about as well.
 
     JCBB resolves the ambiguity that a shared pose error creates (every pairing shifts together), but
     not that of two features a few centimetres apart, such as the corners on either side of a door
     jamb. Whichever of the twins it picks, the hypothesis stays jointly compatible, and a wrong pick
     pulls the map by the twins' separation. Nor that of two observations a few centimetres apart, a
     landmark and a spurious detection beside it, of which JCBB keeps the closer to the prediction.
-    The swaps are those of ``drop_swappable``, scored by joint distance (``joint_d2``).
+    Nearest neighbour picks among them without a joint test at all.
+
+    The swaps of a pairing (i, j): (i, j') in place of (i, j), for each other feature j' that
+    observation i allows (``compatible`` (m, c) bool) and the hypothesis does not use; else
+    (i', j) in place of (i, j), for each unpaired observation i' that allows feature j; else
+    (i, j') and (i', j) in place of (i, j) and (i', j'), for each other pairing (i', j') whose
+    feature and observation the two could exchange (the same trial then nulls (i', j') too). A
+    pairing is dropped (its observation gets the null pairing) when some swap's joint distance
+    (``joint_d2``, with the map's cross-covariances: a swap that breaks the common pose error
+    costs much) comes within ``margin`` of the hypothesis' own.
     ``scores``: optional {tuple(assoc): joint distance} of hypotheses already scored (from
     ``jcbb_few_nulls``); the others are computed.
-    Returns the new ``assoc`` (m,), candidate index or -1.
-    """
-    scores = {} if scores is None else scores
-
-    def score(hyp):
-        d2 = scores.get(tuple(hyp.tolist()))
-        return joint_d2(z, zhat, S_pred, R, hyp) if d2 is None else d2
-
-    return drop_swappable(compatible, assoc, margin, score)
-
-
-def drop_ambiguous_individual(ic_d2, compatible, assoc, margin: float) -> np.ndarray:
-    """``drop_ambiguous`` for a hypothesis without a joint test (``nearest_neighbour``): the
-    swaps of ``drop_swappable`` scored by the sum of the pairings' individual distances ``ic_d2``
-    (m, c). A pairing is left out when another allowed feature of its observation, unused, lies
-    within ``margin`` of its own distance, or its feature lies within ``margin`` of an unpaired
-    observation: nearest is then a guess between two.
-    Returns the new ``assoc`` (m,), candidate index or -1."""
-    ic_d2 = np.asarray(ic_d2, float)
-    rows = np.arange(len(assoc))
-
-    def score(hyp):
-        paired = hyp >= 0
-        return float(ic_d2[rows[paired], hyp[paired]].sum())
-
-    return drop_swappable(compatible, assoc, margin, score)
-
-
-def drop_swappable(compatible, assoc, margin: float, score) -> np.ndarray:
-    """Null each pairing (i, j) of ``assoc`` (m,) that a swap explains about as well: the
-    hypothesis with (i, j') in place of (i, j), for each other allowed feature j' of observation i
-    that the hypothesis does not use; else each with (i', j) in place of (i, j), for each unpaired
-    observation i' allowed feature j; else each with (i', j) and (i, j') in place of (i, j) and
-    (i', j'), for each other pairing (i', j') the two could exchange. The pairing is dropped (the observation gets the null
-    pairing) when some swap's ``score`` (hypothesis (m,) -> distance) comes within ``margin`` of
-    the hypothesis' own. ``compatible`` (m, c) bool: the allowed pairings.
     Returns the new ``assoc`` (m,), candidate index or -1.
     """
     assoc = np.asarray(assoc, dtype=np.intp).copy()
@@ -234,6 +206,15 @@ def drop_swappable(compatible, assoc, margin: float, score) -> np.ndarray:
     if len(paired) == 0 or (compatible[paired].sum(axis=1).max() < 2
                             and compatible[:, assoc[paired]].sum(axis=0).max() < 2):
         return assoc
+    scores = {} if scores is None else scores
+
+    def score(hyp):
+        key = tuple(hyp.tolist())
+        d2 = scores.get(key)
+        if d2 is None:
+            d2 = scores[key] = joint_d2(z, zhat, S_pred, R, hyp)
+        return d2
+
     best = score(assoc)
     used = set(assoc[paired].tolist())
     ambiguous = []
@@ -271,8 +252,9 @@ def drop_swappable(compatible, assoc, margin: float, score) -> np.ndarray:
 # ---------------------------------------------------------------------------- baselines
 def nearest_neighbour(ic_d2, compatible) -> np.ndarray:
     """Nearest-neighbour baseline: each observation takes its closest (Mahalanobis) compatible feature,
-    closest pairs first so that a feature is used at most once. No joint test; the scan's
-    association then leaves out the ambiguous pairings (``drop_ambiguous_individual``)."""
+    closest pairs first so that a feature is used at most once. No joint test (the scan's
+    association then leaves out the ambiguous pairings with ``drop_ambiguous``, when
+    ``GateConfig.ambiguity_margin`` is set)."""
     ic_d2 = np.asarray(ic_d2, float)
     m, c = ic_d2.shape
     assoc = np.full(m, -1, dtype=np.intp)

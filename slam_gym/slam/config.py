@@ -79,10 +79,8 @@ class GateConfig:
         candidate (``CandidateConfig``) if no individual gate holds it, else dropped.
     ambiguity_margin : a pairing that another mapped feature, another unpaired observation, or
         an exchange with another pairing explains within this chi-square distance is left out
-        (``association.drop_swappable``: twin corners of a door jamb, a spurious detection beside
-        a landmark). The distance is the hypothesis' joint one with JCBB
-        (``association.drop_ambiguous``), the sum of its individual ones with nearest neighbour
-        (``association.drop_ambiguous_individual``). None keeps every pairing.
+        (``association.drop_ambiguous``: twin corners of a door jamb, a spurious detection beside
+        a landmark), with JCBB and with nearest neighbour. None keeps every pairing.
     max_nodes : JCBB search nodes per scan; bounds the worst case, the result is then the best
         hypothesis found.
     chance_limit : a scan's pairings are refused (all of them left unpaired) when the sensor's

@@ -15,7 +15,7 @@ import numpy as np
 
 from slam_gym.angles import wrap_angle
 
-from .association import (chi2_threshold, drop_ambiguous, drop_ambiguous_individual, is_one_to_one, joint_gates,
+from .association import (chi2_threshold, drop_ambiguous, is_one_to_one, joint_gates,
                           known_association, log_chance_fits, mahalanobis_2d, nearest_neighbour, unary_test)
 from .bars import BarMap
 from .config import GateConfig, SensorModel
@@ -95,10 +95,10 @@ def associate_scan(ekf: FeatureEKF, bars: BarMap, z, attrs, R, association: str,
     rows = pairable.nonzero()[0]
     sub = compatible[rows][:, cand]
     if association == "nn":
-        ic = d2[rows][:, cand]
-        a = nearest_neighbour(ic, sub)
-        if gates.ambiguity_margin is not None:
-            a = drop_ambiguous_individual(ic, sub, a, gates.ambiguity_margin)
+        a = nearest_neighbour(d2[rows][:, cand], sub)
+        if gates.ambiguity_margin is not None and (sub.sum(axis=1).max() > 1 or sub.sum(axis=0).max() > 1):
+            S_pred = ekf.predicted_covariance(cand, Hr[cand], Hf[cand])
+            a = drop_ambiguous(z[rows], zhat[cand], S_pred, sensor_noise.rows(R, rows), sub, a, gates.ambiguity_margin)
     else:
         if is_one_to_one(sub):
             # One-to-one: JCBB's answer is the full hypothesis if all its prefixes pass the joint
