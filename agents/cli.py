@@ -270,28 +270,44 @@ def replay(args: argparse.Namespace) -> int:
     from slam_gym.slam.config import overlay_settings
     from slam_gym.slam_trace import SLAMTrace, replay as run_replay
 
+    if args.out and os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise SystemExit(f"slam-gym replay: --out {args.out} is a file, not a directory")
     try:
         trace = SLAMTrace.load(args.trace)
         settings = dict(trace.config or {})
         if args.slam_config:
-            text = args.slam_config
+            text, source = args.slam_config, "--slam-config"
             if os.path.isfile(text):
-                with open(text, encoding="utf-8") as fh:
-                    text = fh.read()
-            given = json.loads(text)
+                source = f"--slam-config {text}"
+                try:
+                    with open(text, encoding="utf-8") as fh:
+                        text = fh.read(1 << 20)
+                except (OSError, UnicodeDecodeError) as exc:
+                    raise ValueError(f"{source}: cannot be read as UTF-8 text ({exc})") from None
+            try:
+                given = json.loads(text)
+            except (ValueError, RecursionError) as exc:
+                raise ValueError(f"{source}: not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
             if not isinstance(given, dict):
-                raise ValueError("--slam-config must be a JSON object of FeatureSLAMConfig fields")
+                raise ValueError(f"{source} must be a JSON object of FeatureSLAMConfig fields")
             settings = overlay_settings(settings, given)
         if args.association:
             settings["association"] = args.association
-        result = run_replay(trace, FeatureSLAMConfig.from_dict(settings), seed=args.seed)
-    except (ValueError, TypeError, json.JSONDecodeError) as exc:
+        config = FeatureSLAMConfig.from_dict(settings)
+        try:
+            result = run_replay(trace, config, seed=args.seed)
+        except ValueError as exc:
+            raise ValueError(f"{args.trace}: {exc}") from None
+    except (ValueError, TypeError) as exc:
         raise SystemExit(f"slam-gym replay: {exc}") from None
     for key, value in result.summary.items():
         print(f"{key:>24}: {value:.4g}" if isinstance(value, float) else f"{key:>24}: {value}")
     if args.out:
-        write_json(os.path.join(args.out, "replay.json"), {"trace": args.trace, "config": settings,
-                                                          "summary": result.summary})
+        try:
+            write_json(os.path.join(args.out, "replay.json"), {"trace": args.trace, "config": settings,
+                                                              "summary": result.summary})
+        except OSError as exc:
+            raise SystemExit(f"slam-gym replay: cannot write {args.out}/replay.json ({exc})") from None
         print(f"wrote {args.out}/replay.json")
     return 0
 
@@ -406,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--association", choices=["jcbb", "nn", "known"], default=None)
     p.add_argument("--slam-config", default="",
                    help='FeatureSLAMConfig fields as JSON (or a JSON file), e.g. \'{"memory": {"limit": 40}}\'')
-    p.add_argument("--seed", type=int, default=None, help="the SLAM's random seed (default: the recorded one)")
+    p.add_argument("--seed", type=_non_negative_int, default=None, help="the SLAM's random seed (default: the recorded one)")
     p.add_argument("--out", default="", help="write replay.json here")
     p.set_defaults(func=replay)
     return parser

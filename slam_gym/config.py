@@ -204,7 +204,16 @@ def make_configs(**kwargs) -> Configs:
     for key, value in kwargs.items():
         component, field_name = _KEYWORDS[key]
         grouped[component][field_name] = check.plain(value)
-    built = {name: cls(**grouped[name]) for name, cls in _COMPONENTS.items()}
+    built = {}
+    for name, cls in _COMPONENTS.items():
+        try:
+            built[name] = cls(**grouped[name])
+        except ValueError as exc:
+            message = str(exc)
+            for keyword, (component, field_name) in _KEYWORDS.items():
+                if component == name and keyword in kwargs and message.startswith(f"{field_name}="):
+                    message = f"{keyword}{message[len(field_name):]}"  # the name the caller gave
+            raise ValueError(message) from None
     built["slam"] = resolve_slam(built["slam"], built["sensor"], explicit=set(grouped["slam"]))
     return Configs(**built)
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 import zipfile
 import zlib
@@ -50,6 +51,7 @@ import numpy as np
 from slam_gym import metrics
 from slam_gym.atomic_file import write_atomically
 from slam_gym.ground_truth import FeatureTruth
+from slam_gym.validation import plain
 
 FORMAT = "slam_gym.slam_trace/1"
 _REQUIRED = ("format", "meta", "u", "Q", "bumped", "scan_offsets", "z", "attrs", "contact_offsets", "contacts")
@@ -92,17 +94,24 @@ class SLAMTrace:
 
     # ------------------------------------------------------------------ file
     def save(self, path: str) -> None:
-        """Write the trace as one ``.npz`` file (temporary file, then rename: never half-written)."""
-        steps = self.steps
+        """Write the trace as one ``.npz`` file (temporary file, then rename: never half-written).
+        A trace that ``load`` would refuse (a step's shapes, non-finite values, offsets, meta)
+        raises ``ValueError`` naming the step and what is wrong, and nothing is written."""
+        steps = [_checked_step(k, s) for k, s in enumerate(self.steps)]
         scan_offsets = np.concatenate([[0], np.cumsum([len(s.z) for s in steps])]).astype(np.int64)
         contact_offsets = np.concatenate([[0], np.cumsum([len(s.contacts) for s in steps])]).astype(np.int64)
-        meta = {"start_pose": [float(v) for v in self.start_pose], "R": np.asarray(self.R, float).tolist(),
-                "config": self.config, "seed": self.seed, "source": self.source}
+        try:
+            meta = {"start_pose": [float(v) for v in np.asarray(self.start_pose, float).reshape(-1)],
+                    "R": np.asarray(self.R, float).tolist(), "config": plain(self.config), "seed": plain(self.seed),
+                    "source": plain(self.source)}
+            text = json.dumps(meta, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"the trace's start_pose, R, config, seed or source cannot be stored ({exc})") from None
         arrays = {
-            "format": np.array(FORMAT), "meta": np.array(json.dumps(meta)),
+            "format": np.array(FORMAT), "meta": np.array(text),
             "u": np.array([s.u for s in steps], dtype=float).reshape(-1, 3),
             "Q": np.array([s.Q for s in steps], dtype=float).reshape(-1, 3, 3),
-            "bumped": np.array([bool(s.bumped) for s in steps], dtype=bool),
+            "bumped": np.array([s.bumped for s in steps], dtype=bool),
             "scan_offsets": scan_offsets,
             "z": _stack([s.z for s in steps]), "attrs": _stack([s.attrs for s in steps]),
             "contact_offsets": contact_offsets, "contacts": _stack([s.contacts for s in steps]),
@@ -110,14 +119,15 @@ class SLAMTrace:
         if any(s.R is not None for s in steps):
             shared = np.asarray(self.R, float)
             arrays["R_obs"] = np.concatenate(
-                [np.broadcast_to(shared if s.R is None else np.asarray(s.R, float), (len(s.z), 2, 2)) for s in steps]
+                [np.broadcast_to(shared if s.R is None else s.R, (len(s.z), 2, 2)) for s in steps]
             ).reshape(-1, 2, 2)
         if steps and all(s.true_ids is not None for s in steps):
-            arrays["true_ids"] = np.concatenate([np.asarray(s.true_ids, np.int64) for s in steps])
+            arrays["true_ids"] = np.concatenate([s.true_ids for s in steps])
         if steps and all(s.true_pose is not None for s in steps):
             arrays["true_pose"] = np.array([s.true_pose for s in steps], dtype=float).reshape(-1, 3)
         if self.true_features is not None:
             arrays["true_features"] = np.asarray(self.true_features, dtype=float).reshape(-1, 2)
+        self._from_arrays(arrays)  # what load would refuse is refused here, before anything is written
         write_atomically(path, lambda fh: np.savez_compressed(fh, **arrays))
 
     @classmethod
@@ -126,31 +136,40 @@ class SLAMTrace:
         that is not such a trace, or whose arrays would take more than ``max_bytes`` (counted
         from the zip directory and from each array's header, before any array is read), raises
         ``ValueError`` naming the file and what is wrong."""
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
         try:
-            with zipfile.ZipFile(path) as archive:
-                # the directory's sizes first: the headers are read only from a zip that passes
-                counts = (lambda: sum(info.file_size for info in archive.infolist()),
-                          lambda: _declared_bytes(archive))
-                for count in counts:
-                    size = count()
-                    if size > max_bytes:
-                        raise MemoryError(f"{path}: its arrays take {size} bytes, more than max_bytes={max_bytes}")
-        except MemoryError as exc:
-            raise ValueError(str(exc)) from None
-        except ValueError as exc:
-            raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
-        except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            fh = open(path, "rb")
+        except OSError as exc:
             raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                missing = [k for k in _REQUIRED if k not in data.files]
-                if missing:
-                    raise ValueError(f"missing arrays {missing}")
-                arrays = {k: data[k] for k in _REQUIRED + _OPTIONAL if k in data.files}
-        except ValueError as exc:
-            raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
-        except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
-            raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
+        # One open file for the checks and the arrays: a file swapped in between is never read.
+        with fh:
+            try:
+                with zipfile.ZipFile(fh) as archive:
+                    # the directory's sizes first: the headers are read only from a zip that passes
+                    counts = (lambda: sum(info.file_size for info in archive.infolist()),
+                              lambda: _declared_bytes(archive))
+                    for count in counts:
+                        size = count()
+                        if size > max_bytes:
+                            raise MemoryError(f"{path}: its arrays take {size} bytes, more than max_bytes={max_bytes}")
+            except MemoryError as exc:
+                raise ValueError(str(exc)) from None
+            except ValueError as exc:
+                raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
+            except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+                raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
+            try:
+                fh.seek(0)
+                with np.load(fh, allow_pickle=False) as data:
+                    missing = [k for k in _REQUIRED if k not in data.files]
+                    if missing:
+                        raise ValueError(f"missing arrays {missing}")
+                    arrays = {k: data[k] for k in _REQUIRED + _OPTIONAL if k in data.files}
+            except ValueError as exc:
+                raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
+            except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+                raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
         try:
             return cls._from_arrays(arrays)
         except (ValueError, TypeError, KeyError) as exc:
@@ -158,11 +177,18 @@ class SLAMTrace:
 
     @classmethod
     def _from_arrays(cls, a: dict) -> "SLAMTrace":
+        from slam_gym.slam import FeatureSLAMConfig, sensor_noise
+
         if str(a["format"]) != FORMAT:
             raise ValueError(f"format {str(a['format'])!r}, expected {FORMAT!r}")
-        meta = json.loads(str(a["meta"]))
+        try:
+            meta = json.loads(str(a["meta"]))
+        except (ValueError, RecursionError) as exc:
+            raise ValueError(f"meta is not valid JSON ({type(exc).__name__}: {str(exc)[:200]})") from None
         if not isinstance(meta, dict):
             raise ValueError("meta is not a JSON object")
+        if not isinstance(meta.get("source") or {}, dict):
+            raise ValueError("meta source must be a JSON object or null")
         if meta.get("config") is not None and not isinstance(meta["config"], dict):
             raise ValueError("meta config must be a JSON object of FeatureSLAMConfig fields or null")
         if meta.get("config") is not None:
@@ -218,6 +244,19 @@ class SLAMTrace:
         _check_shape("meta R", R, (2, 2))
         if not (np.isfinite(start_pose).all() and np.isfinite(R).all()):
             raise ValueError("meta start_pose or R holds non-finite values")
+        for name, noise in (("meta R", R), ("R_obs", R_obs)):
+            if noise is not None and len(noise):
+                try:
+                    sensor_noise.checked(noise, len(noise) if noise.ndim == 3 else 0)
+                except ValueError as exc:
+                    raise ValueError(f"{name}: {exc}") from None
+        if len(contacts) and np.abs(np.hypot(contacts[:, 0], contacts[:, 1]) - 1.0).max() > 1e-6:
+            raise ValueError("contacts must be unit vectors (the directions into the walls)")
+        if meta.get("config") is not None:
+            try:
+                FeatureSLAMConfig.from_dict(meta["config"])
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"meta config: {exc}") from None
         seed = meta.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ValueError(f"meta seed {seed!r} must be a non-negative integer or null")
@@ -237,16 +276,52 @@ def _declared_bytes(archive: zipfile.ZipFile) -> int:
     would allocate, whatever their compressed size. Object arrays are refused (they need pickle)."""
     total = 0
     for info in archive.infolist():
+        # numpy serves a member "u" as the array u too: every member is counted, and must be one
         if not info.filename.endswith(".npy"):
-            continue
+            raise ValueError(f"member {info.filename!r} is not a .npy array")
         with archive.open(info) as fh:
             version = np.lib.format.read_magic(fh)
             read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
             shape, _, dtype = read(fh, max_header_size=10_000)
         if dtype.hasobject:
             raise ValueError(f"{info.filename} is an object array (loading it would need pickle)")
+        if any(not isinstance(n, int) or n < 0 for n in shape):
+            raise ValueError(f"{info.filename} declares the shape {shape}")
         total += math.prod(shape) * dtype.itemsize
     return total
+
+
+def _checked_step(k: int, s: SLAMInput) -> SLAMInput:
+    """Step ``k`` of a trace to save, with float arrays of its documented shapes (``attrs`` None:
+    zeros, point landmarks; ``contacts`` None: none), or a ``ValueError`` naming the step and
+    the field."""
+    def floats(name, value, rows=None, shape=()):
+        try:
+            out = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"trace step {k}: {name} must be numbers ({exc})") from None
+        if rows is not None and out.size == 0:
+            out = out.reshape((0, *shape))
+        expected = shape if rows is None else ((len(out) if rows == "any" else rows), *shape)
+        if out.shape != expected or (rows == "any" and out.ndim != 1 + len(shape)):
+            raise ValueError(f"trace step {k}: {name} has shape {out.shape}, expected {expected}")
+        return out
+
+    if not isinstance(s.bumped, (bool, np.bool_)):
+        raise ValueError(f"trace step {k}: bumped must be a bool, got {type(s.bumped).__name__}")
+    z = floats("z", np.zeros((0, 2)) if s.z is None else s.z, "any", (2,))
+    m = len(z)
+    ids = None
+    if s.true_ids is not None:
+        ids = np.asarray(s.true_ids)
+        if ids.shape != (m,) or (m and ids.dtype.kind not in "iu"):
+            raise ValueError(f"trace step {k}: true_ids must be {m} integers, got shape {ids.shape} {ids.dtype}")
+        ids = ids.astype(np.int64)
+    return SLAMInput(floats("u", s.u, shape=(3,)), floats("Q", s.Q, shape=(3, 3)), z,
+                     np.zeros((m, 2)) if s.attrs is None else floats("attrs", s.attrs, m, (2,)), bool(s.bumped),
+                     np.zeros((0, 2)) if s.contacts is None else floats("contacts", s.contacts, "any", (2,)),
+                     ids, None if s.true_pose is None else floats("true_pose", s.true_pose, shape=(3,)),
+                     None if s.R is None else floats("R", s.R, m, (2, 2)))
 
 
 def _stack(blocks: list) -> np.ndarray:
@@ -260,7 +335,9 @@ def _check_shape(name: str, value: np.ndarray, shape: tuple) -> None:
 
 def _offsets(name: str, offsets, steps: int, rows: int) -> np.ndarray:
     offsets = np.asarray(offsets)
-    if (offsets.shape != (steps + 1,) or not np.issubdtype(offsets.dtype, np.integer) or offsets[0] != 0
+    if np.issubdtype(offsets.dtype, np.unsignedinteger) and offsets.size and offsets.max() <= np.iinfo(np.int64).max:
+        offsets = offsets.astype(np.int64)  # unsigned differences wrap instead of going negative
+    if (offsets.shape != (steps + 1,) or not np.issubdtype(offsets.dtype, np.signedinteger) or offsets[0] != 0
             or np.any(np.diff(offsets) < 0) or offsets[-1] != rows):
         raise ValueError(f"{name} must be {steps + 1} non-decreasing integers from 0 to {rows}")
     return offsets
@@ -371,4 +448,4 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
 
 def config_as_dict(config) -> dict:
     """A ``FeatureSLAMConfig`` as the nested dict a trace stores (tuples as lists)."""
-    return json.loads(json.dumps(asdict(config)))
+    return json.loads(json.dumps(plain(asdict(config))))

@@ -71,7 +71,7 @@ def flag(name: str, value: Any) -> bool:
 
 def unknown_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> None:
     allowed = sorted(allowed)
-    bad = sorted(set(given) - set(allowed))
+    bad = sorted(set(given) - set(allowed), key=repr)  # keys may be of any type: 1 among "a"
     if bad:
         raise ValueError(f"unknown {kind} {', '.join(map(repr, bad))}; allowed: {', '.join(allowed)}")
 

@@ -38,6 +38,7 @@ from test_slam_synth import SynthWorld, run_loop
     ({"memory": 80}, "MemoryConfig"),
     ({"relocaton": {}}, "relocaton"),
     ({"initial_pose_std": (0.1, -0.1, 0.0)}, "initial_pose_std[1]"),
+    ({1: 2, "a": 3}, "unknown slam_config setting 'a', 1"),
 ])
 def test_config_rejects_bad_values_naming_the_field(settings, needle):
     with pytest.raises(ValueError) as e:
@@ -66,6 +67,19 @@ def test_config_is_frozen_grouped_and_accepts_dicts_for_groups():
     ("z", np.array([[1.0, np.nan]]), "finite"),
     ("u", np.array([0.0, np.inf, 0.0]), "finite"),
     ("known_ids", np.array([1, 2]), "one id per observation"),
+    ("known_ids", np.array([0.5]), "known_ids must be feature ids"),
+    ("known_ids", np.array([-2]), "known_ids must be feature ids"),
+    ("known_ids", ["a"], "known_ids must be feature ids"),
+    ("Q", -np.eye(3) * 1e-4, "Q must be positive semi-definite"),
+    ("Q", np.array([[1e-4, 1e-5, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]), "Q must be symmetric"),
+    ("u", np.array([1e300, 0.0, 0.0]), "within 1e+06"),
+    ("z", np.array([[-1.0, 0.0]]), "ranges must be positive"),
+    ("attrs", np.array([[0.0, -0.1]]), "bar lengths not negative"),
+    ("z", None, "z must be an array of numbers"),
+    ("u", ["a", "b", "c"], "u must be an array of numbers"),
+    ("u", np.array([0.01j, 0.0, 0.0]), "u must be real numbers"),
+    ("bumped", "no", "bumped must be a bool"),
+    ("bumped", np.array([True, False]), "bumped must be a bool"),
 ])
 def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, value, needle):
     slam = FeatureSLAM(FeatureSLAMConfig(), np.random.default_rng(0))
@@ -73,10 +87,21 @@ def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, 
               "attrs": np.array([[0.0, 0.1]]), "R": np.eye(2) * 1e-4, "known_ids": None}
     inputs[name] = value
     before = (slam.t, slam.ekf.x.copy(), slam.ekf.P.copy())
-    with pytest.raises(ValueError, match=re.escape(needle)):
+    with pytest.raises(TypeError if name == "bumped" else ValueError, match=re.escape(needle)):
         slam.step(**inputs)
     assert slam.t == before[0] and np.array_equal(slam.ekf.x, before[1]) and np.array_equal(slam.ekf.P, before[2])
     slam.step(np.zeros(3), np.eye(3) * 1e-4, np.zeros((0, 2)), np.zeros(0), np.eye(2) * 1e-4)  # an empty scan
+
+
+@pytest.mark.parametrize("call,error,needle", [
+    (lambda: FeatureSLAM("jcbb"), TypeError, "config must be a FeatureSLAMConfig"),
+    (lambda: FeatureSLAM(rng=5), TypeError, "rng must be a numpy.random.Generator"),
+    (lambda: FeatureSLAM().reset([np.nan, 0.0, 0.0]), ValueError, "pose0 must be a finite [x, y, theta]"),
+    (lambda: FeatureSLAM().reset([0.0, 0.0]), ValueError, "pose0 must be a finite [x, y, theta]"),
+])
+def test_a_bad_configuration_generator_or_start_pose_is_refused_naming_it(call, error, needle):
+    with pytest.raises(error, match=re.escape(needle)):
+        call()
 
 
 def test_the_per_feature_tables_refuse_rows_that_would_put_them_out_of_step():

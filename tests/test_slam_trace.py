@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from agents.policies import WallPusher
-from slam_gym.slam_trace import SLAMTrace, config_as_dict, replay
+from slam_gym.slam_trace import SLAMInput, SLAMTrace, config_as_dict, replay
 from slam_gym.wrappers import RecordSLAMTrace
 
 STEPS = 250
@@ -196,6 +196,22 @@ def test_recording_every_episode_writes_one_file_each(tmp_path):
     assert not np.array_equal(first.steps[5].z, second.steps[5].z)
 
 
+def test_a_configuration_holding_numpy_scalars_is_recorded_as_plain_json(tmp_path):
+    from slam_gym.slam import FeatureSLAMConfig
+    from slam_gym.slam.config import MemoryConfig
+
+    config = FeatureSLAMConfig(memory=MemoryConfig(limit=np.int64(50)), joseph=np.bool_(True))
+    env = RecordSLAMTrace(gym.make("ScoutSLAM-v0", slam_config=config, max_episode_steps=3,
+                                   observation_keys=("pose_estimate",)), str(tmp_path))
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.zeros(2, np.float32))
+    env.close()
+    loaded = SLAMTrace.load(env.paths[0])
+    assert loaded.config["memory"]["limit"] == 50 and type(loaded.config["memory"]["limit"]) is int
+    assert loaded.config["joseph"] is True
+
+
 def test_recording_needs_the_feature_slam():
     with pytest.raises(ValueError, match="slam='ekf'"):
         RecordSLAMTrace(gym.make("ScoutSLAM-v0", slam="appearance"), "unused")
@@ -222,6 +238,17 @@ def test_the_cli_replays_a_trace_with_other_settings_and_refuses_a_bad_one(tmp_p
     junk = subprocess.run([sys.executable, "-m", "agents", "replay", str(tmp_path / "junk.npz")],
                           capture_output=True, text=True, timeout=300)
     assert junk.returncode != 0 and "junk.npz" in junk.stderr and "Traceback" not in junk.stderr
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    (tmp_path / "latin1.json").write_bytes(b'{"memory": "\xff"}')
+    (tmp_path / "afile").write_text("")
+    for argv, needle in (([path, "--slam-config", str(deep)], "deep.json: not valid JSON"),
+                         ([path, "--slam-config", str(tmp_path / "latin1.json")], "latin1.json: cannot be read as UTF-8"),
+                         ([path, "--out", str(tmp_path / "afile")], "is a file, not a directory"),
+                         ([path, "--seed", "-1"], "--seed: must be a non-negative integer")):
+        refused = subprocess.run([sys.executable, "-m", "agents", "replay", *argv], capture_output=True, text=True,
+                                 timeout=300)
+        assert refused.returncode != 0 and needle in refused.stderr and "Traceback" not in refused.stderr, refused.stderr
 
 
 def test_a_log_with_its_own_noise_per_observation_and_no_ground_truth_replays_as_run(tmp_path):
@@ -286,6 +313,63 @@ def test_an_array_header_declaring_a_huge_shape_and_a_corrupt_stream_are_refused
     open(corrupt, "wb").write(bytes(data))
     with pytest.raises(ValueError, match="corrupt.npz"):
         SLAMTrace.load(corrupt)
+
+
+def test_members_that_dodge_the_size_count_deep_meta_and_unsigned_offsets_are_refused(tmp_path):
+    import io
+    _record(tmp_path)
+    good = os.path.join(str(tmp_path), "episode-0000.npz")
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": (10**12, 3)})
+    # numpy serves a member "u" as the array u: it must be counted (here: refused) like "u.npy"
+    plain_name = str(tmp_path / "plain.npz")
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(plain_name, "w") as dst:
+        for info in src.infolist():
+            if info.filename != "u.npy":
+                dst.writestr(info.filename, src.read(info.filename))
+        dst.writestr("u", buf.getvalue())
+    with pytest.raises(ValueError, match="plain.npz.*'u' is not a .npy array"):
+        SLAMTrace.load(plain_name)
+    # a negative dimension would subtract from the total
+    negative = io.BytesIO()
+    np.lib.format.write_array_header_1_0(negative, {"descr": "<f8", "fortran_order": False, "shape": (-10**12, 3)})
+    neg_name = str(tmp_path / "negative.npz")
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(neg_name, "w") as dst:
+        for info in src.infolist():
+            data = {"u.npy": buf.getvalue(), "true_features.npy": negative.getvalue()}.get(info.filename)
+            dst.writestr(info.filename, data if data is not None else src.read(info.filename))
+    with pytest.raises(ValueError, match="negative.npz.*declares the shape"):
+        SLAMTrace.load(neg_name)
+    with np.load(good, allow_pickle=False) as data:
+        offsets = data["scan_offsets"].copy()
+    _rewrite(good, str(tmp_path / "deep.npz"), meta=np.array("[" * 100_000 + "]" * 100_000))
+    with pytest.raises(ValueError, match="deep.npz.*meta is not valid JSON"):
+        SLAMTrace.load(str(tmp_path / "deep.npz"))
+    offsets[3] = offsets[-1]  # out of order, in an unsigned type whose differences wrap
+    _rewrite(good, str(tmp_path / "unsigned.npz"), scan_offsets=offsets.astype(np.uint64))
+    with pytest.raises(ValueError, match="unsigned.npz.*scan_offsets"):
+        SLAMTrace.load(str(tmp_path / "unsigned.npz"))
+    with pytest.raises(TypeError, match="path must be a str"):
+        SLAMTrace.load(3)
+
+
+def test_save_refuses_what_load_would_refuse_and_keeps_the_file_it_would_replace(tmp_path):
+    trace, _, _ = _record(tmp_path)
+    path = os.path.join(str(tmp_path), "episode-0000.npz")
+    before = open(path, "rb").read()
+    good_step = trace.steps[1]
+    for change, message in (({"z": np.zeros((4, 3))}, "trace step 1: z has shape"),
+                            ({"u": np.zeros(2)}, "trace step 1: u has shape"),
+                            ({"true_ids": np.zeros(len(good_step.z) + 1, np.int64)}, "trace step 1: true_ids"),
+                            ({"z": np.full_like(good_step.z, np.nan)}, "non-finite"),
+                            ({"bumped": "no"}, "trace step 1: bumped must be a bool")):
+        trace.steps[1] = SLAMInput(**{**good_step.__dict__, **change})
+        with pytest.raises(ValueError, match=message):
+            trace.save(path)
+        assert open(path, "rb").read() == before
+    trace.steps[1] = SLAMInput(**{**good_step.__dict__, "attrs": None})  # point landmarks: zero bars
+    trace.save(str(tmp_path / "points.npz"))
+    assert np.array_equal(SLAMTrace.load(str(tmp_path / "points.npz")).steps[1].attrs, np.zeros((len(good_step.z), 2)))
 
 
 def test_a_saved_trace_is_an_ordinary_readable_file(tmp_path):

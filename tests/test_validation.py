@@ -30,6 +30,7 @@ from slam_gym.envs import ScoutSLAMEnv
         ({"observation_keys": ("image", "lidar")}, ["observation_keys", "lidar"]),
         ({"max_episode_steps": 0}, ["max_episode_steps"]),
         ({"clutter_rate": -0.1}, ["clutter_rate"]),
+        ({"sensor_range": 0.05}, ["sensor_range", "0.1"]),
         ({"report_timing": "yes"}, ["report_timing"]),
     ],
 )
@@ -102,6 +103,20 @@ def test_teleport_rejects_walls_outside_and_garbage(env, pose, message):
     with pytest.raises(ValueError, match=message):
         env.teleport(*pose)
     np.testing.assert_array_equal(env.true_pose, before)  # nothing moved
+
+
+def test_a_start_heading_of_any_size_is_wrapped_and_the_robot_turns_from_it(env):
+    """A heading of 1e300 is a heading all the same: wrapped to (-pi, pi], the physics can add
+    each step's turn to it (unwrapped, a small increment is lost in the float)."""
+    x, y = 6.0, 4.7
+    env.reset(seed=0, options={"pose": (x, y, 1e300)})
+    theta0 = env.true_pose[2]
+    assert -np.pi < theta0 <= np.pi
+    for _ in range(10):
+        env.step(np.array([-0.5, 0.5]))
+    assert abs(np.angle(np.exp(1j * (env.true_pose[2] - theta0)))) > 0.1
+    env.teleport(x, y, 7.0 * np.pi)
+    assert env.true_pose[2] == pytest.approx(np.pi)
 
 
 def test_teleport_moves_robot_and_marks_kidnap_without_telling_the_slam(env):

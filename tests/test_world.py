@@ -121,6 +121,16 @@ def test_binary_or_missing_layout_file_is_a_clear_error(tmp_path):
         WorldConfig(layout=str(tmp_path / "missing.layout"))
 
 
+def test_a_layout_file_too_large_is_refused_without_reading_it_whole(tmp_path, monkeypatch):
+    import slam_gym.world.layout as layout_module
+
+    monkeypatch.setattr(layout_module, "MAX_LAYOUT_BYTES", 1000)
+    path = tmp_path / "huge.layout"
+    path.write_text("wall 0 0 1 0 " + "#" * 5000 + "\n")
+    with pytest.raises(ValueError, match="huge.layout: more than 1000 characters"):
+        load_layout(path)
+
+
 def test_walls_are_solid_for_line_queries():
     walls = office_layout().walls
     # Straight through the corridor's outer wall at x = 6 (no door there).

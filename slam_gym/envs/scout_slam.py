@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from slam_gym.angles import wrap_angle
 from slam_gym import metrics
 from slam_gym import validation as check
 from slam_gym.config import RANGES_STRIDE, Configs, make_configs
@@ -454,6 +455,8 @@ class ScoutSLAMEnv(gym.Env):
             raise ValueError(f"pose must be three numbers (x, y, theta), got {(x, y, theta)!r}") from None
         if not all(math.isfinite(v) for v in pose):
             raise ValueError(f"pose must be finite, got {pose}")
+        # the physics adds each step's turn to the body's angle: a heading of 1e300 would never move
+        pose = (pose[0], pose[1], wrap_angle(pose[2]))
         if not self._world.inside(pose[0], pose[1]):
             raise ValueError(f"pose {pose[:2]} is outside the building {self._world.layout.bounds}")
         if not self._pose_is_free(*pose):

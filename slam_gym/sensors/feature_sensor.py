@@ -30,6 +30,8 @@ from slam_gym import validation as check
 from slam_gym.angles import wrap_angle, wrap_half
 from slam_gym.world.features import FeatureSet
 
+_MIN_CLUTTER_RANGE = 0.1  # m: the nearest a spurious detection is drawn, and the shortest sensor range
+
 DISTINCT_BAR_SIGMAS = (math.radians(3.0), 0.02)
 NORMAL_BAR_SIGMAS = (math.radians(60.0), 0.4)
 _DISTINCTIVENESS = {"distinct": 1.0, "normal": 0.0}
@@ -58,7 +60,8 @@ class FeatureSensorConfig:
     max_detections: int = 48
 
     def __post_init__(self) -> None:
-        check.number("max_range", self.max_range, 0.0, 100.0, low_open=True)
+        # clutter is drawn from 0.1 m out (nothing is detected inside the robot's body)
+        check.number("max_range", self.max_range, _MIN_CLUTTER_RANGE, 100.0)
         check.number("fov_deg", self.fov_deg, 0.0, 360.0, low_open=True)
         check.number("sigma_range", self.sigma_range, 0.0, 10.0)
         check.number("sigma_bearing_deg", self.sigma_bearing_deg, 0.0, 180.0)
@@ -130,7 +133,7 @@ class FeatureSensor:
         if n_clutter:
             clutter = np.column_stack(
                 [
-                    rng.uniform(0.1, cfg.max_range, n_clutter),
+                    rng.uniform(_MIN_CLUTTER_RANGE, cfg.max_range, n_clutter),
                     rng.uniform(-math.radians(cfg.fov_deg) / 2, math.radians(cfg.fov_deg) / 2, n_clutter),
                     rng.uniform(-np.pi / 2, np.pi / 2, n_clutter),
                     rng.uniform(0.0, 0.6, n_clutter),

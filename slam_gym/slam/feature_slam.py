@@ -157,17 +157,21 @@ class FeatureSLAM:
     """
 
     def __init__(self, config: FeatureSLAMConfig | None = None, rng: np.random.Generator | None = None):
+        if config is not None and not isinstance(config, FeatureSLAMConfig):
+            raise TypeError(f"config must be a FeatureSLAMConfig (FeatureSLAMConfig.from_dict for a dict) or None, "
+                            f"got {type(config).__name__}")
         self.config = config if config is not None else FeatureSLAMConfig()
-        self.rng = rng if rng is not None else np.random.default_rng()
+        self.rng = _checked_rng(rng) if rng is not None else np.random.default_rng()
         self.sensor = self.config.sensor_model
         self._false_alarm_gate = float(chi2_threshold(_FALSE_ALARM_CONFIDENCE, 3))
         self.reset(np.zeros(3))
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, pose0, rng: np.random.Generator | None = None) -> StepReport:
-        """Start an empty map at ``pose0`` (its SD is ``initial_pose_std``)."""
+        """Start an empty map at ``pose0`` [x, y, theta] (its SD is ``initial_pose_std``)."""
+        pose0 = _checked_pose("pose0", pose0)
         if rng is not None:
-            self.rng = rng
+            self.rng = _checked_rng(rng)
         c = self.config
         self.ekf = FeatureEKF(pose0, np.diag(np.square(c.initial_pose_std)), joseph=c.joseph,
                               first_estimates=c.first_estimate_jacobians and not c.invariant_ekf,
@@ -231,11 +235,14 @@ class FeatureSLAM:
             the robot frame pointing into the walls (empty when free); None if the bumper gives no
             directions (then ``bumped`` alone widens the motion noise).
 
-        Returns the ``StepReport``. Wrong shapes or non-finite values raise ``ValueError`` naming
-        the argument, before the filter changes."""
+        Returns the ``StepReport``. Wrong shapes, values that are not finite or beyond 1e6, a ``Q``
+        that is not symmetric positive semi-definite, ranges that are not positive and bar lengths
+        below zero raise ``ValueError`` naming the argument (a ``bumped`` that is no bool:
+        ``TypeError``), before the filter changes."""
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
+        bumped = _checked_bumped(bumped)
         given = (u, Q, R, bumped, contacts)  # what the map built while lost is given (``_step_submap``)
         R = self.noise.scaled(R)
         self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
@@ -894,7 +901,7 @@ def _checked_contacts(contacts):
     """The bumper's contact directions as a finite (k, 2) array, or None."""
     if contacts is None:
         return None
-    contacts = np.asarray(contacts, dtype=float)
+    contacts = _floats("contacts", contacts)
     if contacts.size == 0:
         return _NO_CONTACT
     if contacts.ndim != 2 or contacts.shape[1] != 2 or not np.isfinite(contacts).all():
@@ -904,30 +911,106 @@ def _checked_contacts(contacts):
     return contacts
 
 
+# Inputs beyond this magnitude (metres, radians, their squares) are no odometry or scan of a
+# building: the filter's arithmetic would overflow on them, and its state turn to NaN unnoticed.
+_MAX_MAGNITUDE = 1e6
+
+
+def _checked_rng(rng) -> np.random.Generator:
+    """``rng`` if it is a ``numpy.random.Generator``, else a ``TypeError``."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
+    return rng
+
+
+def _floats(name: str, value) -> np.ndarray:
+    """``value`` as a float array, or a ``ValueError`` naming the argument (strings, None,
+    complex numbers, ragged lists)."""
+    if value is None:
+        raise ValueError(f"{name} must be an array of numbers, got None")
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real numbers, got complex")
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers ({exc})") from None
+
+
+def _checked_pose(name: str, pose) -> np.ndarray:
+    """A pose [x, y, theta] as a finite float array (3,), or a ``ValueError`` naming it."""
+    pose = _floats(name, pose)
+    if pose.shape != (3,) or not np.isfinite(pose).all() or np.abs(pose).max() > _MAX_MAGNITUDE:
+        raise ValueError(f"{name} must be a finite [x, y, theta] of shape (3,) within {_MAX_MAGNITUDE:g}, "
+                         f"got shape {pose.shape}")
+    return pose
+
+
+def _checked_bumped(bumped) -> bool:
+    """The bumper flag as a bool, or a ``TypeError`` (a string or an array is no flag)."""
+    if isinstance(bumped, (bool, np.bool_)):
+        return bool(bumped)
+    if isinstance(bumped, (int, np.integer)) and bumped in (0, 1):
+        return bool(bumped)
+    raise TypeError(f"bumped must be a bool, got {type(bumped).__name__} {bumped!r}")
+
+
+def _checked_ids(known_ids, m: int) -> np.ndarray:
+    """``known_ids`` as int64 (m,): integers (or integral floats), -1 for clutter, else a
+    ``ValueError`` naming them."""
+    ids = np.asarray(known_ids)
+    if ids.dtype.kind == "f" and np.isfinite(ids).all() and (ids == np.round(ids)).all():
+        ids = ids.astype(np.int64)
+    if ids.dtype.kind not in "iu" or (ids.size and (ids.min() < -1 or ids.max() > np.iinfo(np.int64).max)):
+        raise ValueError(f"known_ids must be feature ids (integers >= 0) or -1 for clutter, got {ids.dtype} values")
+    ids = ids.astype(np.int64).reshape(-1)
+    if len(ids) != m:
+        raise ValueError(f"known_ids must have one id per observation ({m}), got {len(ids)}")
+    return ids
+
+
+def _check_covariance3(Q: np.ndarray) -> None:
+    """A ``ValueError`` unless the (3, 3) ``Q`` is symmetric and positive semi-definite: every
+    principal minor >= 0 (to a relative 1e-9; on Python floats, since it runs every step)."""
+    (a, b, c), (d, e, f), (g, h, i) = Q.tolist()
+    scale = max(abs(a), abs(b), abs(c), abs(e), abs(f), abs(i), 1e-300)
+    tol = 1e-9 * scale
+    if abs(b - d) > tol or abs(c - g) > tol or abs(f - h) > tol:
+        raise ValueError("Q must be symmetric")
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    if (min(a, e, i) < -tol or min(a * e - b * b, a * i - c * c, e * i - f * f) < -tol * scale
+            or det < -tol * scale * scale):
+        raise ValueError("Q must be positive semi-definite")
+
+
 def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     """``FeatureSLAM.step``'s inputs as float arrays of their documented shapes (an empty scan may
-    come as any empty array), or a ``ValueError`` naming the one that is wrong."""
-    u, Q = np.asarray(u, dtype=float), np.asarray(Q, dtype=float)
-    z = np.asarray(z, dtype=float)
+    come as any empty array), or a ``ValueError`` naming the one that is wrong: shapes, values
+    that are not finite or beyond ``_MAX_MAGNITUDE``, a ``Q`` that is not symmetric positive
+    semi-definite, ranges that are not positive, bar lengths below zero."""
+    u, Q, z = _floats("u", u), _floats("Q", Q), _floats("z", z)
     if z.size == 0:
         z = z.reshape(0, 2)
-    m = len(z)
+    m = len(z) if z.ndim else 0
     # Point landmarks: no bar, which the unary test and the bar filters read as a zero-length bar
     # (no angle, a length that always matches).
-    attrs = np.zeros((m, 2)) if attrs is None else np.asarray(attrs, dtype=float)
+    attrs = np.zeros((m, 2)) if attrs is None else _floats("attrs", attrs)
     if attrs.size == 0 and m == 0:
         attrs = attrs.reshape(0, 2)
     if u.shape != (3,) or Q.shape != (3, 3) or z.shape != (m, 2) or attrs.shape != (m, 2):
         for name, value, shape in (("u", u, (3,)), ("Q", Q, (3, 3)), ("z", z, (m, 2)), ("attrs", attrs, (m, 2))):
             if value.shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {value.shape}")
-    if not np.isfinite(np.concatenate((u, Q, z, attrs), axis=None)).all():
+    values = np.concatenate((u, Q, z, attrs), axis=None)
+    if not np.isfinite(values).all():
         raise ValueError("u, Q, z and attrs must be finite")
+    if np.abs(values).max() > _MAX_MAGNITUDE:
+        raise ValueError(f"u, Q, z and attrs must lie within {_MAX_MAGNITUDE:g} (metres, radians)")
+    _check_covariance3(Q)
+    if m and (z[:, 0].min() <= 0.0 or attrs[:, 1].min() < 0.0):
+        raise ValueError("z ranges must be positive and attrs bar lengths not negative")
     R = sensor_noise.checked(R, m)
     if known_ids is not None:
-        known_ids = np.asarray(known_ids, dtype=np.int64).reshape(-1)
-        if len(known_ids) != len(z):
-            raise ValueError(f"known_ids must have one id per observation ({len(z)}), got {len(known_ids)}")
+        known_ids = _checked_ids(known_ids, m)
     elif association == "known":
         raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
     return u, Q, z, attrs, R, known_ids

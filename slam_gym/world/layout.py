@@ -112,12 +112,20 @@ class Layout:
         return self._bounds
 
 
+# A building of a thousand rooms and walls is a few hundred kilobytes of text.
+MAX_LAYOUT_BYTES = 16 << 20
+
+
 def load_layout(path: str | os.PathLike) -> Layout:
-    """Read a ``.layout`` file (format in the module docstring)."""
+    """Read a ``.layout`` file (format in the module docstring); one of more than
+    ``MAX_LAYOUT_BYTES`` characters is refused, having read no more than that."""
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as fh:
-            lines = fh.readlines()
+            text = fh.read(MAX_LAYOUT_BYTES + 1)
+        if len(text) > MAX_LAYOUT_BYTES:
+            raise ValueError(f"{path}: more than {MAX_LAYOUT_BYTES} characters, too large for a layout file")
+        lines = text.split("\n")
     except OSError as exc:
         raise ValueError(f"cannot read layout file {path!r}: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:
