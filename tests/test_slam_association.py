@@ -429,3 +429,29 @@ def test_is_one_to_one_is_at_most_one_allowed_pair_per_row_and_per_column():
     assert is_one_to_one(np.array([[False, True, False], [False, False, False], [True, False, False]]))
     assert not is_one_to_one(np.array([[True, True], [False, False]]))
     assert not is_one_to_one(np.zeros((0, 3), bool))
+
+
+@pytest.mark.parametrize("association", ["jcbb", "nn"])
+def test_the_scan_association_leaves_out_a_twin_pairing_only_with_an_ambiguity_margin(association):
+    """``associate_scan`` end to end: the row of features plus a twin 4 cm beside feature 3,
+    point landmarks (no bars). With ``GateConfig.ambiguity_margin`` 4 observation 3 stays
+    unpaired under either association; without one it is paired, and the other six always are."""
+    from slam_gym.slam.bars import BarMap
+    from slam_gym.slam.config import GateConfig, SensorModel
+    from slam_gym.slam.scan_association import associate_scan
+
+    R_env = np.diag([0.02**2, np.radians(1.0) ** 2])
+    ekf, ys = row_of_features(pose_std=(0.05, 0.05, 0.01))
+    ekf.add_features(observe_from(ekf.x[:3], np.array([[2.0, 0.04]])), np.diag([1e-8, 1e-10]))
+    bars = BarMap()
+    bars.add(np.zeros(8), 1e-4, np.zeros(8), 1e-4)
+    z = observe_from(np.array([0.0, 0.02, 0.0]), np.stack([np.full(7, 2.0), ys], axis=1))
+    sensor = SensorModel(clutter_rate=0.0)
+    for margin, paired in ((4.0, [0, 1, 2, -1, 4, 5, 6]), (None, None)):
+        out = associate_scan(ekf, bars, z, np.zeros((7, 2)), R_env, association, GateConfig(ambiguity_margin=margin),
+                             sensor).assoc
+        if paired is not None:
+            np.testing.assert_array_equal(out, paired)
+        else:
+            np.testing.assert_array_equal(out[[0, 1, 2, 4, 5, 6]], [0, 1, 2, 4, 5, 6])
+            assert out[3] in (3, 7)
