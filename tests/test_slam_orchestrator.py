@@ -73,6 +73,7 @@ def test_config_is_frozen_grouped_and_accepts_dicts_for_groups():
     ("Q", -np.eye(3) * 1e-4, "Q must be positive semi-definite"),
     ("Q", np.array([[1e-4, 1e-5, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]), "Q must be symmetric"),
     ("u", np.array([1e300, 0.0, 0.0]), "within 1e+06"),
+    ("R", np.eye(2) * 1e300, "R must be finite and within 1e+06"),
     ("z", np.array([[-1.0, 0.0]]), "ranges must be positive"),
     ("attrs", np.array([[0.0, -0.1]]), "bar lengths not negative"),
     ("z", None, "z must be an array of numbers"),

@@ -38,16 +38,20 @@ def block_diag_stack(blocks: np.ndarray) -> np.ndarray:
     return out.reshape(k * a, k * b)
 
 
+# A variance beyond this (m^2, rad^2) is no sensor's: the filter's arithmetic would overflow on it.
+MAX_VARIANCE = 1e6
+
+
 def checked(R, m: int) -> np.ndarray:
     """``R`` as a float array: (2, 2), or (m, 2, 2) with one covariance per observation (collapsed
-    to (2, 2) when all are equal). Raises ``ValueError`` unless each is finite, symmetric and
-    positive definite."""
+    to (2, 2) when all are equal). Raises ``ValueError`` unless each is finite, within
+    ``MAX_VARIANCE``, symmetric and positive definite."""
     R = np.asarray(R, dtype=float)
     if R.shape == (2, 2):
         # One covariance for the scan (the environment's every step): four floats checked directly.
         (a, b), (c, d) = R.tolist()
-        if not all(math.isfinite(v) for v in (a, b, c, d)):
-            raise ValueError("R must be finite")
+        if not all(math.isfinite(v) and abs(v) <= MAX_VARIANCE for v in (a, b, c, d)):
+            raise ValueError(f"R must be finite and within {MAX_VARIANCE:g}")
         if abs(b - c) > 1e-15 + 1e-9 * abs(c):
             raise ValueError("R must be symmetric")
         if not (a > 0.0 and a * d - b * c > 0.0):
@@ -55,8 +59,8 @@ def checked(R, m: int) -> np.ndarray:
         return R
     if R.shape != (m, 2, 2):
         raise ValueError(f"R must have shape (2, 2) or one (2, 2) per observation ({m}, 2, 2), got {R.shape}")
-    if not np.isfinite(R).all():
-        raise ValueError("R must be finite")
+    if not np.isfinite(R).all() or np.abs(R).max(initial=0.0) > MAX_VARIANCE:
+        raise ValueError(f"R must be finite and within {MAX_VARIANCE:g}")
     stack = R.reshape(-1, 2, 2)
     if not np.allclose(stack[:, 0, 1], stack[:, 1, 0], rtol=1e-9, atol=1e-15):
         raise ValueError("R must be symmetric")
