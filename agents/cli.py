@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from agents.results_io import Progress, ResultsError, write_json, write_png
+from agents.runner import TasksFailed
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -30,7 +31,10 @@ def demo(args: argparse.Namespace) -> int:
     env = gym.make("ScoutSLAM-v0", max_episode_steps=args.steps, **kwargs)
     policy = FrontierExplorer(seed=args.seed)
     obs, info = env.reset(seed=args.seed)
-    os.makedirs(args.out, exist_ok=True)
+    try:
+        os.makedirs(args.out, exist_ok=True)
+    except OSError as exc:
+        raise ResultsError(f"{args.out}: cannot write results there ({exc.strerror or exc})") from None
     strip, start = [], time.perf_counter()
     progress = Progress(args.steps, "demo")
     for step in range(1, args.steps + 1):
@@ -112,6 +116,9 @@ def evaluate(args: argparse.Namespace) -> int:
         policies = list(dict.fromkeys(p.strip() for p in args.policy.split(",") if p.strip()))
         layouts = list(dict.fromkeys(evaluation.check_layout(v.strip()) for v in args.layout.split(",") if v.strip()))
         seeds = list(dict.fromkeys(evaluation.parse_seeds(args.seeds)))
+        for flag, values in (("--policy", policies), ("--layout", layouts)):
+            if not values:
+                raise ValueError(f"{flag} names nothing; give at least one")
         configs = []
         for text in args.config or [""]:
             config = evaluation.parse_config(text)
@@ -341,14 +348,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="one frontier-explorer episode; prints a summary, writes a map PNG")
     p.add_argument("--steps", type=_positive_int, default=2000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--slam", choices=["ekf", "appearance", "odometry", "none"], default=None)
     p.add_argument("--out", default="out/demo")
     p.set_defaults(func=demo)
     p = sub.add_parser("noise-sweep", help="landmark error of batch ML, spring ML and IEKF vs encoder noise (Fig. 6)")
     p.add_argument("--paths", type=_positive_int, default=100, help="paths per noise level (paper: 100)")
     p.add_argument("--levels", default="10-120", help="noise levels in deg/s: LO-HI[:STEP] or a list")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1)
     p.add_argument("--out", default="out/noise_sweep")
     _backend_flags(p)
@@ -369,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=evaluate)
     p = sub.add_parser("train", help="train the PPO exploration baseline (stable-baselines3; agents.rl)")
     p.add_argument("--timesteps", type=_positive_int, default=50_000, help="training steps in all (with --resume too)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--envs", type=_positive_int, default=2, help="vectorised environments (spawned subprocesses)")
     p.add_argument("--policy-type", choices=["multi", "mlp"], default="multi",
                    help="multi: CNN on local_map + MLP on the vectors; mlp: flat observation")
@@ -453,6 +460,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ResultsError as exc:  # a results file that cannot be read or written: one line, no traceback
+        raise SystemExit(f"slam-gym {args.command}: {exc}") from None
+    except TasksFailed as exc:  # episodes that raised: counted, the first quoted, the rest saved
         raise SystemExit(f"slam-gym {args.command}: {exc}") from None
 
 

@@ -227,13 +227,11 @@ _PYTHON_LITERALS = {"True": True, "False": False, "None": None}
 
 
 def parse_config(text: str) -> dict:
-    """'key=value,key=value' with values parsed as JSON where possible (numbers, null, true, [lists]),
-    and Python's True, False and None as well; lists become tuples (``camera_shape=[36,64]``)."""
-    import re
-
+    """'key=value,key=value' with values parsed as JSON where possible (numbers, null, true, [lists],
+    {objects}), and Python's True, False and None as well; lists become tuples
+    (``camera_shape=[36,64]``). Commas inside brackets, braces and quotes separate no items."""
     config = {}
-    # Split on commas outside brackets, so list values like camera_shape=[36,64] stay whole.
-    for item in filter(None, (p.strip() for p in re.split(r",(?![^\[]*\])", text))):
+    for item in filter(None, (p.strip() for p in _top_level_items(text))):
         if "=" not in item:
             raise ValueError(f"--config {text!r}: expected key=value, got {item!r}")
         key, value = item.split("=", 1)
@@ -248,6 +246,27 @@ def parse_config(text: str) -> dict:
     return config
 
 
+def _top_level_items(text: str) -> list[str]:
+    """``text`` split on the commas outside brackets, braces and quotes, so that values like
+    ``camera_shape=[36,64]`` or ``slam_config={"a": 1, "b": 2}`` stay whole."""
+    items, depth, quote, start = [], 0, None, 0
+    for k, ch in enumerate(text):
+        if quote:
+            if ch == quote and text[k - 1] != "\\":
+                quote = None
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth = max(depth - 1, 0)
+        elif ch == "," and depth == 0:
+            items.append(text[start:k])
+            start = k + 1
+    items.append(text[start:])
+    return items
+
+
 def episode_tasks(policies, layouts, seeds, configs, max_steps, trust_pickle: bool = False):
     for policy in policies:
         for layout in layouts:
@@ -258,6 +277,13 @@ def episode_tasks(policies, layouts, seeds, configs, max_steps, trust_pickle: bo
 
 
 def check_layout(layout: str) -> str:
-    if layout not in ("office", "random") and not os.path.isfile(layout):
+    """``layout`` if it is "office", "random" or a readable ``.layout`` file (parsed here, so that
+    a bad one fails before any episode runs), else a ``ValueError``."""
+    if layout in ("office", "random"):
+        return layout
+    if not os.path.isfile(layout):
         raise ValueError(f"unknown layout {layout!r}; choose office, random or a .layout file")
+    from slam_gym.world.layout import load_layout
+
+    load_layout(layout)  # ValueError naming the file and line
     return layout

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import time
 
@@ -55,6 +56,10 @@ TRAIN_KEYS = ("pose_estimate", "pose_uncertainty", "odometry", "ranges")  # the 
 LOCAL_MAP_KEYS = ("local_map", "odometry", "pose_uncertainty")
 # Module-qualified, so that a spawned worker (which has not imported slam_gym) registers it itself.
 ENV_ID = "slam_gym:ScoutSLAM-v0"
+# Bounds of a run's shape: environment processes, and PPO steps per environment between updates
+# (the rollout buffer holds n_envs x rollout_steps observations of about 16 KB each).
+MAX_ENVS = 64
+MAX_ROLLOUT_STEPS = 100_000
 POLICY_TYPES = ("multi", "mlp")
 # "wheels": the policy sets the wheel speeds every step; "goal": every GOAL_SETTINGS
 # ["decision_steps"] steps it picks a frontier cluster (or a point) on its map and a planner
@@ -162,9 +167,15 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
 
     if actions is None:
         actions = "goal" if policy_type == "multi" else "wheels"
-    if rollout_steps is not None and (isinstance(rollout_steps, bool) or not isinstance(rollout_steps, int)
-                                      or rollout_steps < 2):
-        raise ValueError(f"rollout_steps={rollout_steps!r} must be an integer of at least 2")
+    for name, value, low, high in (("timesteps", timesteps, 1, None), ("seed", seed, 0, None),
+                                   ("n_envs", n_envs, 1, MAX_ENVS), ("rollout_steps", rollout_steps, 2, MAX_ROLLOUT_STEPS),
+                                   ("max_episode_steps", max_episode_steps, 1, None)):
+        if value is None and name == "rollout_steps":
+            continue
+        if (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low
+                or (high is not None and value > high)):
+            bound = f"at least {low}" if high is None else f"in [{low}, {high}]"
+            raise ValueError(f"{name}={value!r} must be an integer {bound}")
     if minutes is not None and not (np.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes={minutes!r} must be a positive number")
     torch.set_num_threads(1)
@@ -181,11 +192,14 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     if policy_type == "multi" and "local_map" in kwargs["observation_keys"] and probe.unwrapped.configs.env.local_map_size < 36:
         raise ValueError("local_map_size must be at least 36 for the CNN (NatureCNN's 8x8, 4x4, 3x3 strides)")
     probe.close()
-    os.makedirs(out, exist_ok=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{out}: cannot write the run there ({exc.strerror or exc})") from None
     checkpoint = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.isfile(checkpoint):
         raise ValueError(f"--resume: no checkpoint at {checkpoint}")
-    saved = torch.load(checkpoint, weights_only=True) if resume else {}
+    saved = _load_checkpoint(checkpoint) if resume else {}
     if resume and (saved.get("actions", "wheels"), saved.get("policy_type", policy_type)) != (actions, policy_type):
         raise ValueError(f"--resume: {checkpoint} was trained with --actions {saved.get('actions', 'wheels')} and "
                          f"--policy-type {saved.get('policy_type', policy_type)}; resume it with the same")
@@ -194,7 +208,6 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
         raise ValueError(f"--resume: {checkpoint} was trained with --goal-candidates {int(saved.get('candidates', 0))}"
                          f"; resume it with the same")
     resumed_at = int(saved.get("env_steps", saved.get("num_timesteps", 0))) if resume else 0
-    _prepare_logs(out, resumed_at if resume else None)
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},
@@ -211,9 +224,15 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     model = PPO("MultiInputPolicy" if policy_type == "multi" else "MlpPolicy", env, seed=seed, verbose=0,
                 device="cpu", policy_kwargs=policy_kwargs, **ppo_settings)
     if resume:
-        model.policy.load_state_dict(saved["policy"])
-        model.policy.optimizer.load_state_dict(saved["optimizer"])
+        try:
+            model.policy.load_state_dict(saved["policy"])
+            model.policy.optimizer.load_state_dict(saved["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            env.close()
+            raise ValueError(f"--resume: {checkpoint} does not fit this policy ({str(exc)[:300]})") from None
         model.num_timesteps = int(saved["num_timesteps"])
+    # Only now, with the run about to start, are the earlier run's logs and best model set aside.
+    _prepare_logs(out, resumed_at if resume else None)
     formats = ["csv"]
     try:
         import tensorboard  # noqa: F401
@@ -251,6 +270,27 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
     return {"model": path, **json.loads(open(path[:-3] + ".json", encoding="utf-8").read())}
 
 
+def _load_checkpoint(path: str) -> dict:
+    """The training state ``_save_checkpoint`` wrote (tensors only: ``torch.load`` with
+    ``weights_only``), or a ``ValueError`` naming the file."""
+    import torch
+
+    try:
+        saved = torch.load(path, weights_only=True)
+    except Exception as exc:  # torch raises pickle, zip and runtime errors alike for a bad file
+        raise ValueError(f"--resume: {path} is not a checkpoint of this trainer ({type(exc).__name__})") from None
+    needed = ("policy", "optimizer", "num_timesteps")
+    if not isinstance(saved, dict) or any(k not in saved for k in needed):
+        raise ValueError(f"--resume: {path} is not a checkpoint of this trainer (it needs {', '.join(needed)})")
+    try:
+        for key in ("num_timesteps", "env_steps", "candidates"):
+            if key in saved:
+                int(saved[key])
+    except (TypeError, ValueError):
+        raise ValueError(f"--resume: {path}: {key} is not an integer") from None
+    return saved
+
+
 def _prepare_logs(out: str, resumed_at: int | None) -> None:
     """A fresh run (``resumed_at`` None) starts its logs and best model anew in ``out``; a resumed
     one keeps them: the earlier ``progress.csv`` (which SB3's logger would truncate) is kept as
@@ -261,10 +301,10 @@ def _prepare_logs(out: str, resumed_at: int | None) -> None:
             if os.path.isfile(os.path.join(out, name)):
                 os.unlink(os.path.join(out, name))
         return
+    rows = [r for r in _eval_rows(evals) if r["timesteps"] <= resumed_at]
     progress = os.path.join(out, "progress.csv")
     if os.path.isfile(progress):
         os.replace(progress, os.path.join(out, f"progress-to-{resumed_at}.csv"))
-    rows = [r for r in _read_csv(evals) if int(r["timesteps"]) <= resumed_at]
     best = _read_json(os.path.join(out, "best_model.json")) or {}
     if best.get("selected_at", 0) > resumed_at:
         # chosen by an evaluation the resumed run repeats; the best before it was overwritten
@@ -486,6 +526,21 @@ def _read_json(path: str) -> dict | None:
         return None
 
 
+def _eval_rows(path: str) -> list[dict]:
+    """The rows of a run's ``eval.csv`` (``timesteps`` as int), or a ``ValueError`` naming the
+    file and line of one that is not such a row."""
+    try:
+        rows = _read_csv(path)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: not a CSV file of evaluations ({exc})") from None
+    for line, row in enumerate(rows, start=2):
+        try:
+            row["timesteps"] = int(row["timesteps"])
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}:{line}: timesteps {row.get('timesteps')!r} is not an integer") from None
+    return rows
+
+
 def _read_csv(path: str) -> list[dict]:
     if not os.path.isfile(path):
         return []
@@ -514,6 +569,45 @@ def _policy_space(space):
     return space
 
 
+# A model's settings file is a few kilobytes; its network a few layers of at most this width.
+MAX_SETTINGS_BYTES = 1 << 20
+MAX_LAYERS, MAX_WIDTH = 8, 4096
+
+
+def _model_settings(meta_path: str) -> tuple[dict, dict, str, dict]:
+    """(meta, env keywords, policy type, policy keywords) of a saved model's JSON, checked: a
+    ``ValueError`` (or ``KeyError``, ``TypeError``) for a file that is not one ``save_policy``
+    writes, before any of it builds an environment or a network."""
+    if os.path.getsize(meta_path) > MAX_SETTINGS_BYTES:
+        raise ValueError(f"more than {MAX_SETTINGS_BYTES} bytes")
+    with open(meta_path, encoding="utf-8") as fh:
+        meta = json.load(fh)
+    if not isinstance(meta, dict) or not isinstance(meta.get("env_kwargs"), dict):
+        raise ValueError("it needs a JSON object with an env_kwargs object")
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env_kwargs"].items()}
+    keys = kwargs.get("observation_keys")
+    if not isinstance(keys, tuple) or not keys or not all(isinstance(k, str) for k in keys):
+        raise ValueError("env_kwargs observation_keys must be a list of key names")
+    if "policy_keys" in meta and (not isinstance(meta["policy_keys"], list)
+                                  or not all(isinstance(k, str) for k in meta["policy_keys"])):
+        raise ValueError("policy_keys must be a list of key names")
+    policy_type = meta.get("policy_type", "mlp")
+    policy_kwargs = meta.get("policy_kwargs", {})
+    if not isinstance(policy_kwargs, dict) or set(policy_kwargs) - {"net_arch", "log_std_init"}:
+        raise ValueError("policy_kwargs must be an object of net_arch and log_std_init")
+    arch = policy_kwargs.get("net_arch", [])
+    layers = list(arch.values()) if isinstance(arch, dict) else [arch]
+    if (isinstance(arch, dict) and set(arch) - {"pi", "vf"}) or not all(
+            isinstance(layer, list) and len(layer) <= MAX_LAYERS
+            and all(isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH for w in layer)
+            for layer in layers):
+        raise ValueError(f"net_arch must be lists (pi, vf) of at most {MAX_LAYERS} layer widths in [1, {MAX_WIDTH}]")
+    log_std = policy_kwargs.get("log_std_init", 0.0)
+    if isinstance(log_std, bool) or not isinstance(log_std, (int, float)) or not math.isfinite(log_std):
+        raise ValueError("log_std_init must be a finite number")
+    return meta, kwargs, policy_type, policy_kwargs
+
+
 class PPOPolicy:
     """A saved PPO model as a policy with the scripted policies' interface.
 
@@ -532,13 +626,10 @@ class PPOPolicy:
         if not os.path.isfile(meta_path) or not (os.path.isfile(stem + ".pt") or os.path.isfile(stem + ".zip")):
             raise ValueError(f"ppo:{path}: no saved model (expected {stem}.pt and {meta_path})")
         try:
-            with open(meta_path, encoding="utf-8") as fh:
-                meta = json.load(fh)
-            kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env_kwargs"].items()}
-            policy_type = meta.get("policy_type", "mlp")
-            policy_kwargs = meta.get("policy_kwargs", {})
-        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"ppo:{path}: {meta_path} is not a model's settings file ({exc})") from None
+            meta, kwargs, policy_type, policy_kwargs = _model_settings(meta_path)
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"ppo:{path}: {meta_path} is not a model's settings file "
+                             f"({type(exc).__name__}: {str(exc)[:300]})") from None
         self.env_kwargs = kwargs
         self.meta = meta
         self.actions = meta.get("actions", "wheels")

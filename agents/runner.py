@@ -27,6 +27,11 @@ from agents.results_io import Progress, ResultsError, append_jsonl, read_jsonl
 MIN_FREE_BYTES = 1 << 20  # refuse to start on a disk with less than this free
 
 
+class TasksFailed(RuntimeError):
+    """Some tasks of a run raised; the message counts them and quotes the first (the others'
+    results are saved)."""
+
+
 def task_key(row: dict, fields: tuple[str, ...]) -> tuple:
     return tuple(_hashable(row.get(f)) for f in fields)
 
@@ -154,7 +159,7 @@ def _run_locked(tasks, stream, key_fields, workers, label, backend, address, req
             pool.shutdown(wait=True, cancel_futures=True)  # on a failed write, nothing more starts
     if errors:
         key, exc = errors[0]
-        raise RuntimeError(
+        raise TasksFailed(
             f"{len(errors)} of {len(todo)} {label} failed (results of the others are saved in {stream}); "
             f"first: {key}: {exc!r}"
         ) from exc

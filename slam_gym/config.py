@@ -215,6 +215,11 @@ def make_configs(**kwargs) -> Configs:
                     message = f"{keyword}{message[len(field_name):]}"  # the name the caller gave
             raise ValueError(message) from None
     built["slam"] = resolve_slam(built["slam"], built["sensor"], explicit=set(grouped["slam"]))
+    if built["slam"].slam == "appearance":
+        bands, height = built["slam"].slam_config.recognizer.profile_bands, built["camera"].shape[0]
+        if height < bands:  # the place recogniser averages the ring image's rows into that many bands
+            raise ValueError(f"slam_config recognizer.profile_bands={bands} needs a ring image of at least "
+                             f"{bands} rows; camera_shape has {height}")
     return Configs(**built)
 
 

@@ -94,3 +94,26 @@ def test_windowed_revisits_track_the_full_solve_at_bounded_cost(estimator):
     assert windowed.solved_nodes <= 40 or windowed.solved_nodes == windowed.n_nodes
     windowed.solve_full()
     assert np.allclose(np.array(windowed.node_poses), full, atol=1e-3)  # the full solve, to its tolerance
+
+
+@pytest.mark.parametrize("u, q, needle", [
+    ([np.nan, 0.0, 0.0], np.eye(3) * 1e-4, "u must be finite"),
+    ([0.1, 0.0], np.eye(3) * 1e-4, "u must have shape (3,)"),
+    ([1e300, 0.0, 0.0], np.eye(3) * 1e-4, "u must lie within"),
+    ([0.1, 0.0, 0.0], -np.eye(3) * 1e-4, "q must be positive semi-definite"),
+    ([0.1, 0.0, 0.0], np.eye(2), "q must have shape (3, 3)"),
+])
+def test_bad_appearance_steps_are_refused_before_the_map_changes(u, q, needle):
+    import re
+
+    from slam_gym.slam.appearance import AppearanceSLAM
+
+    slam = AppearanceSLAM()
+    before = slam._current()[0].copy()
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        slam.step(u, q, np.zeros((40, 256, 3), np.uint8))
+    np.testing.assert_array_equal(slam._current()[0], before)
+    with pytest.raises(TypeError, match="AppearanceSLAMConfig"):
+        AppearanceSLAM(config={"estimator": "iekf"})
+    with pytest.raises(ValueError, match="pose0"):
+        slam.reset([np.nan, 0.0, 0.0])

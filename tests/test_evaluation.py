@@ -80,11 +80,20 @@ def test_local_and_ray_backends_agree(tmp_path):
         (["--seeds", "a-b"], "seeds"),
         (["--config", "slam=fastslam"], "slam"),
         (["--policy", "ppo:/nonexistent/model"], "no saved model"),
+        (["--policy", ","], "--policy names nothing"),
+        (["--layout", ""], "--layout names nothing"),
     ],
 )
 def test_bad_eval_arguments_are_clear_errors(argv, message, tmp_path):
     with pytest.raises(SystemExit, match=message):
         main(["eval", "--out", str(tmp_path)] + argv)
+
+
+def test_a_layout_file_that_is_no_layout_is_refused_before_any_episode(tmp_path):
+    (tmp_path / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    with pytest.raises(SystemExit, match="passwd:1: unknown statement"):
+        main(["eval", "--out", str(tmp_path / "out"), "--layout", str(tmp_path / "passwd")])
+    assert not (tmp_path / "out").exists()
 
 
 def test_seed_ranges():
@@ -292,6 +301,53 @@ def test_a_wall_clock_budget_ends_training_and_saves(tmp_path):
             main(args + ["--minutes", bad])
 
 
+@pytest.mark.parametrize("change, needle", [
+    ({"env_kwargs": 5}, "env_kwargs object"),
+    ({"env_kwargs": {"slam": "odometry"}}, "observation_keys"),
+    ({"policy_keys": 5}, "policy_keys"),
+    ({"policy_kwargs": [1]}, "policy_kwargs"),
+    ({"policy_kwargs": {"bogus": 1}}, "policy_kwargs"),
+    ({"policy_kwargs": {"net_arch": {"pi": [200000, 200000]}}}, "net_arch"),
+    ({"policy_kwargs": {"log_std_init": "x"}}, "log_std_init"),
+])
+def test_a_hostile_model_settings_file_is_refused_before_it_builds_anything(tmp_path, change, needle):
+    pytest.importorskip("stable_baselines3")
+    from agents.rl import PPOPolicy
+
+    settings = {"env_kwargs": {"observation_keys": ["odometry", "pose_estimate"], "flatten_observation": True,
+                               "slam": "odometry"}, "policy_type": "mlp", **change}
+    (tmp_path / "m.json").write_text(json.dumps(settings))
+    (tmp_path / "m.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match=f"m.json is not a model's settings file.*{needle}"):
+        PPOPolicy(str(tmp_path / "m.pt"))
+    (tmp_path / "m.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match="m.json is not a model's settings file"):
+        PPOPolicy(str(tmp_path / "m.pt"))
+
+
+def test_training_refuses_bad_arguments_before_it_touches_an_earlier_run(tmp_path):
+    """A bad seed, environment count or rollout length, or an unreadable checkpoint, is refused
+    with the earlier run's best model and evaluations still in place."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in ("best_model.pt", "best_model.json", "eval.csv"):
+        (out / name).write_text("kept")
+    base = ["train", "--timesteps", "10", "--envs", "1", "--out", str(out)]
+    for argv, needle in ((["--seed", "-1"], None), (["--envs", "1000"], "n_envs=1000"),
+                         (["--rollout-steps", "1000000000"], "rollout_steps")):
+        with pytest.raises(SystemExit) as err:
+            main(base + argv)
+        assert needle is None or needle in str(err.value)
+    (out / "checkpoint.pt").write_bytes(b"garbage")
+    with pytest.raises(SystemExit, match="checkpoint.pt is not a checkpoint of this trainer"):
+        main(base + ["--resume"])
+    assert all((out / name).read_text() == "kept" for name in ("best_model.pt", "best_model.json", "eval.csv"))
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(SystemExit, match="cannot write the run there"):
+        main(["train", "--timesteps", "10", "--envs", "1", "--out", str(tmp_path / "afile")])
+
+
 def test_resuming_needs_the_action_mode_the_checkpoint_was_trained_with(tmp_path):
     """A wheel-speed checkpoint and a goal network have the same shapes; resuming one as the other
     would go on silently, so it is refused by name."""
@@ -332,3 +388,17 @@ def test_config_values_parse_as_json_or_python_literals():
     assert parse_config(text) == {
         "local_map_frontiers": True, "slam": None, "flatten_observation": False, "camera_shape": (36, 64),
         "layout": "random"}
+    # commas inside an object or a quoted string separate nothing
+    text = 'slam_config={"relocation": {"archive": 0}, "kidnap": {"recovery_sigma": null}},layout="a,b"'
+    assert parse_config(text) == {"slam_config": {"relocation": {"archive": 0}, "kidnap": {"recovery_sigma": None}},
+                                  "layout": "a,b"}
+
+
+def test_demo_and_noise_sweep_refuse_a_bad_out_or_seed_in_one_line(tmp_path, capsys):
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(SystemExit, match="afile: cannot write results there"):
+        main(["demo", "--steps", "3", "--slam", "odometry", "--out", str(tmp_path / "afile")])
+    for argv in (["demo", "--steps", "3", "--seed", "-1"], ["noise-sweep", "--paths", "1", "--seed", "-1"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert "--seed: must be a non-negative integer" in capsys.readouterr().err

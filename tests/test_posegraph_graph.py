@@ -75,10 +75,24 @@ def test_from_edges_chains_odometry():
     assert g.cost() == pytest.approx(0.0, abs=1e-25)
 
 
+def test_from_edges_refuses_poses_the_edges_overrun_and_graphs_of_no_pose():
+    for kwargs, needle in ((dict(n_poses=1), r"n_poses=1 must be in \[2, "), (dict(n_poses=10**10), "n_poses=10000000000"),
+                           (dict(n_poses=2.0), "n_poses=2.0 must be an integer")):
+        with pytest.raises(ValueError, match=needle):
+            PoseGraph.from_edges([0], [1], [[1.0, 0.0, 0.0]], [I3], **kwargs)
+    with pytest.raises(ValueError, match="edge indices must be integers"):
+        PoseGraph.from_edges([0.7], [1], [[1.0, 0.0, 0.0]], [I3])
+    with pytest.raises(ValueError, match="at least one pose"):
+        PoseGraph.from_edges([], [], np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    assert len(PoseGraph.from_edges([], [], np.zeros((0, 3)), np.zeros((0, 3, 3)), n_poses=1).poses) == 1
+
+
 def test_unknown_method_and_option_are_value_errors():
     g = small_graph()
     with pytest.raises(ValueError, match="'batch', 'iekf', 'spring'"):
         optimize(g, method="lm")
+    with pytest.raises(ValueError, match="unknown method"):
+        optimize(g, method=["batch"])
     with pytest.raises(ValueError, match="unknown option.*'max_iter'.*max_iterations"):
         optimize(g, method="batch", max_iter=3)
     assert set(METHODS) == {"batch", "iekf", "spring"}

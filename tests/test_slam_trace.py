@@ -215,6 +215,22 @@ def test_a_configuration_holding_numpy_scalars_is_recorded_as_plain_json(tmp_pat
 def test_recording_needs_the_feature_slam():
     with pytest.raises(ValueError, match="slam='ekf'"):
         RecordSLAMTrace(gym.make("ScoutSLAM-v0", slam="appearance"), "unused")
+    assert not os.path.exists("unused")
+
+
+def test_recording_refuses_a_directory_it_cannot_write_and_a_prefix_with_a_path(tmp_path):
+    env = gym.make("ScoutSLAM-v0", observation_keys=("pose_estimate",))
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ValueError, match="afile: cannot write traces there"):
+        RecordSLAMTrace(env, str(tmp_path / "afile"))
+    for prefix in ("../escaped", "", None):
+        with pytest.raises(ValueError, match="name_prefix"):
+            RecordSLAMTrace(env, str(tmp_path / "ok"), name_prefix=prefix)
+    with pytest.raises(TypeError, match="directory"):
+        RecordSLAMTrace(env, 5)
+    with pytest.raises(TypeError, match="gymnasium.Env"):
+        RecordSLAMTrace(None, str(tmp_path / "ok"))
+    env.close()
 
 
 def test_the_cli_replays_a_trace_with_other_settings_and_refuses_a_bad_one(tmp_path):

@@ -31,6 +31,8 @@ from slam_gym.envs import ScoutSLAMEnv
         ({"max_episode_steps": 0}, ["max_episode_steps"]),
         ({"clutter_rate": -0.1}, ["clutter_rate"]),
         ({"sensor_range": 0.05}, ["sensor_range", "0.1"]),
+        ({"slam": "appearance", "slam_config": {"recognizer": {"profile_bands": 64}}}, ["profile_bands", "camera_shape"]),
+        ({"slam": "appearance", "slam_config": {"place_sigma": 1e-160}}, ["place_sigma"]),
         ({"report_timing": "yes"}, ["report_timing"]),
     ],
 )

@@ -30,6 +30,8 @@ from .residuals import position_residuals, se2_residuals, weighted_cost
 # Information matrices are symmetrised when their asymmetry is rounding-sized; larger asymmetry is
 # a caller error rather than something to average away silently.
 _SYMMETRY_RTOL = 1e-9
+# The most poses a graph built from edges may hold (10 M poses: 240 MB of estimates).
+MAX_POSES = 10_000_000
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -294,10 +296,21 @@ class PoseGraph:
 
         See :func:`chained_poses`; ``position_edges`` are the ``position_*`` keyword fields.
         """
-        i = np.asarray(i, dtype=np.int64)
-        j = np.asarray(j, dtype=np.int64)
+        i = np.asarray(i)
+        j = np.asarray(j)
+        if i.size and not (np.issubdtype(i.dtype, np.integer) and np.issubdtype(j.dtype, np.integer)):
+            raise ValueError("SE(2) edge indices must be integers")
+        i, j = i.astype(np.int64).reshape(-1), j.astype(np.int64).reshape(-1)
         z = np.reshape(np.asarray(measurements, dtype=float), (-1, 3))
-        n = int(max(i.max(initial=-1), j.max(initial=-1)) + 1) if n_poses is None else int(n_poses)
+        needed = int(max(i.max(initial=-1), j.max(initial=-1)) + 1)
+        if n_poses is not None and (isinstance(n_poses, bool) or not isinstance(n_poses, (int, np.integer))):
+            raise ValueError(f"n_poses={n_poses!r} must be an integer")
+        if n_poses is None and needed == 0:
+            raise ValueError("no SE(2) edges and no n_poses: a graph needs at least one pose")
+        n = needed if n_poses is None else int(n_poses)
+        if n < max(needed, 1) or n > MAX_POSES:
+            named = f" (the edges name poses up to {needed - 1})" if needed else ""
+            raise ValueError(f"n_poses={n} must be in [{max(needed, 1)}, {MAX_POSES}]{named}")
         poses = chained_poses(n, i, j, z, first_pose)
         return cls(poses, i, j, z, information, **position_edges)
 

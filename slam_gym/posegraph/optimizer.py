@@ -37,7 +37,7 @@ def optimize(graph: PoseGraph, method: str = "batch", **options) -> Optimization
             SE(2) edge constrains (position edges fix positions only), a coordinate beyond
             ``MAX_COORDINATE``, or a graph the method cannot handle.
     """
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(map(repr, METHODS))}")
     if not isinstance(graph, PoseGraph):
         raise ValueError(f"graph must be a PoseGraph, got {type(graph).__name__}")

@@ -42,6 +42,7 @@ from slam_gym.odometry import DeadReckoning, edge_information
 from slam_gym.place_recognition import PlaceRecognizer, PlaceRecognizerConfig
 from slam_gym.posegraph import PoseGraph, optimize
 from slam_gym.slam.config import ESTIMATORS
+from slam_gym.slam.inputs import checked_increment, checked_pose
 
 
 
@@ -80,7 +81,8 @@ class AppearanceSLAMConfig:
     def __post_init__(self) -> None:
         check.number("node_spacing", self.node_spacing, 0.0, 100.0, low_open=True)
         check.choice("estimator", self.estimator, ESTIMATORS)
-        check.number("place_sigma", self.place_sigma, 0.0, 100.0, low_open=True)
+        # its information 1 / place_sigma^2 must stay a finite number
+        check.number("place_sigma", self.place_sigma, 1e-6, 100.0)
         check.number("exclude_recent_distance", self.exclude_recent_distance, 0.0, 1e4)
         object.__setattr__(self, "recognizer", check.component("recognizer", self.recognizer, PlaceRecognizerConfig))
         check.optional_integer("incremental_from", self.incremental_from, 2)
@@ -107,11 +109,16 @@ class AppearanceReport:
 
 class AppearanceSLAM:
     def __init__(self, config: AppearanceSLAMConfig | None = None):
+        if config is not None and not isinstance(config, AppearanceSLAMConfig):
+            raise TypeError(f"config must be an AppearanceSLAMConfig (AppearanceSLAMConfig(**settings) for a dict) "
+                            f"or None, got {type(config).__name__}")
         self.config = config if config is not None else AppearanceSLAMConfig()
         self.reset(np.zeros(3))
 
     def reset(self, pose0: np.ndarray, image: np.ndarray | None = None) -> AppearanceReport:
-        """Start a new map at ``pose0``; ``image`` (the ring image there) becomes node 0."""
+        """Start a new map at ``pose0`` [x, y, theta]; ``image`` (the ring image there) becomes
+        node 0. A ``pose0`` that is not three finite numbers raises ``ValueError``."""
+        pose0 = checked_pose("pose0", pose0)
         self.recognizer = PlaceRecognizer(self.config.recognizer)
         self._poses = GrowingRows((3,))
         self.node_covariances: list[np.ndarray] = []
@@ -155,7 +162,11 @@ class AppearanceSLAM:
         return np.flatnonzero(self._landmark.view)
 
     def step(self, u: np.ndarray, q: np.ndarray, image: np.ndarray) -> AppearanceReport:
-        """Fold in one odometry increment ``u`` (covariance ``q``); maybe add a node and revisit."""
+        """Fold in one odometry increment ``u`` (3,) [dx, dy, dtheta] (covariance ``q`` (3, 3));
+        maybe add a node and revisit. A ``u`` or ``q`` of another shape, not finite, beyond 1e6,
+        or a ``q`` not symmetric positive semi-definite raises ``ValueError`` before the map
+        changes."""
+        u, q = checked_increment(u, q, ("u", "q"))
         self._since.predict(u, q)
         self._travel += math.hypot(u[0], u[1])
         report = AppearanceReport(*self._current())

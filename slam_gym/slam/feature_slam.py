@@ -119,6 +119,7 @@ from .ekf import FeatureEKF
 from .feature_table import FeatureTable
 from .geometry import range_bearing
 from .kidnap import KidnapDetector
+from .inputs import MAX_MAGNITUDE, check_covariance3, checked_pose, floats
 from .lost_submap import submap_points, submap_scan
 from .noise_adaptation import SensorNoiseScale
 from . import kidnap_evidence, map_maintenance, persistence
@@ -169,7 +170,7 @@ class FeatureSLAM:
     # ------------------------------------------------------------------ lifecycle
     def reset(self, pose0, rng: np.random.Generator | None = None) -> StepReport:
         """Start an empty map at ``pose0`` [x, y, theta] (its SD is ``initial_pose_std``)."""
-        pose0 = _checked_pose("pose0", pose0)
+        pose0 = checked_pose("pose0", pose0)
         if rng is not None:
             self.rng = _checked_rng(rng)
         c = self.config
@@ -901,7 +902,7 @@ def _checked_contacts(contacts):
     """The bumper's contact directions as a finite (k, 2) array, or None."""
     if contacts is None:
         return None
-    contacts = _floats("contacts", contacts)
+    contacts = floats("contacts", contacts)
     if contacts.size == 0:
         return _NO_CONTACT
     if contacts.ndim != 2 or contacts.shape[1] != 2 or not np.isfinite(contacts).all():
@@ -911,38 +912,11 @@ def _checked_contacts(contacts):
     return contacts
 
 
-# Inputs beyond this magnitude (metres, radians, their squares) are no odometry or scan of a
-# building: the filter's arithmetic would overflow on them, and its state turn to NaN unnoticed.
-_MAX_MAGNITUDE = 1e6
-
-
 def _checked_rng(rng) -> np.random.Generator:
     """``rng`` if it is a ``numpy.random.Generator``, else a ``TypeError``."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
     return rng
-
-
-def _floats(name: str, value) -> np.ndarray:
-    """``value`` as a float array, or a ``ValueError`` naming the argument (strings, None,
-    complex numbers, ragged lists)."""
-    if value is None:
-        raise ValueError(f"{name} must be an array of numbers, got None")
-    if np.iscomplexobj(value):
-        raise ValueError(f"{name} must be real numbers, got complex")
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be an array of numbers ({exc})") from None
-
-
-def _checked_pose(name: str, pose) -> np.ndarray:
-    """A pose [x, y, theta] as a finite float array (3,), or a ``ValueError`` naming it."""
-    pose = _floats(name, pose)
-    if pose.shape != (3,) or not np.isfinite(pose).all() or np.abs(pose).max() > _MAX_MAGNITUDE:
-        raise ValueError(f"{name} must be a finite [x, y, theta] of shape (3,) within {_MAX_MAGNITUDE:g}, "
-                         f"got shape {pose.shape}")
-    return pose
 
 
 def _checked_bumped(bumped) -> bool:
@@ -968,32 +942,18 @@ def _checked_ids(known_ids, m: int) -> np.ndarray:
     return ids
 
 
-def _check_covariance3(Q: np.ndarray) -> None:
-    """A ``ValueError`` unless the (3, 3) ``Q`` is symmetric and positive semi-definite: every
-    principal minor >= 0 (to a relative 1e-9; on Python floats, since it runs every step)."""
-    (a, b, c), (d, e, f), (g, h, i) = Q.tolist()
-    scale = max(abs(a), abs(b), abs(c), abs(e), abs(f), abs(i), 1e-300)
-    tol = 1e-9 * scale
-    if abs(b - d) > tol or abs(c - g) > tol or abs(f - h) > tol:
-        raise ValueError("Q must be symmetric")
-    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
-    if (min(a, e, i) < -tol or min(a * e - b * b, a * i - c * c, e * i - f * f) < -tol * scale
-            or det < -tol * scale * scale):
-        raise ValueError("Q must be positive semi-definite")
-
-
 def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     """``FeatureSLAM.step``'s inputs as float arrays of their documented shapes (an empty scan may
     come as any empty array), or a ``ValueError`` naming the one that is wrong: shapes, values
-    that are not finite or beyond ``_MAX_MAGNITUDE``, a ``Q`` that is not symmetric positive
+    that are not finite or beyond ``MAX_MAGNITUDE``, a ``Q`` that is not symmetric positive
     semi-definite, ranges that are not positive, bar lengths below zero."""
-    u, Q, z = _floats("u", u), _floats("Q", Q), _floats("z", z)
+    u, Q, z = floats("u", u), floats("Q", Q), floats("z", z)
     if z.size == 0:
         z = z.reshape(0, 2)
     m = len(z) if z.ndim else 0
     # Point landmarks: no bar, which the unary test and the bar filters read as a zero-length bar
     # (no angle, a length that always matches).
-    attrs = np.zeros((m, 2)) if attrs is None else _floats("attrs", attrs)
+    attrs = np.zeros((m, 2)) if attrs is None else floats("attrs", attrs)
     if attrs.size == 0 and m == 0:
         attrs = attrs.reshape(0, 2)
     if u.shape != (3,) or Q.shape != (3, 3) or z.shape != (m, 2) or attrs.shape != (m, 2):
@@ -1003,9 +963,9 @@ def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     values = np.concatenate((u, Q, z, attrs), axis=None)
     if not np.isfinite(values).all():
         raise ValueError("u, Q, z and attrs must be finite")
-    if np.abs(values).max() > _MAX_MAGNITUDE:
-        raise ValueError(f"u, Q, z and attrs must lie within {_MAX_MAGNITUDE:g} (metres, radians)")
-    _check_covariance3(Q)
+    if np.abs(values).max() > MAX_MAGNITUDE:
+        raise ValueError(f"u, Q, z and attrs must lie within {MAX_MAGNITUDE:g} (metres, radians)")
+    check_covariance3("Q", Q)
     if m and (z[:, 0].min() <= 0.0 or attrs[:, 1].min() < 0.0):
         raise ValueError("z ranges must be positive and attrs bar lengths not negative")
     R = sensor_noise.checked(R, m)

@@ -16,16 +16,30 @@ class RecordSLAMTrace(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: a ScoutSLAM-v0 environment (possibly wrapped).
         directory: where the traces go: ``{name_prefix}-{episode:04d}.npz``, written when the next
-            episode starts or the wrapper closes (temporary file, then rename).
-        name_prefix: the file names' prefix.
+            episode starts or the wrapper closes (temporary file, then rename). It is created
+            here, and one that cannot be written is refused here.
+        name_prefix: the file names' prefix (no path separators).
 
     ``paths`` lists the files written so far.
     """
 
     def __init__(self, env: gym.Env, directory: str, name_prefix: str = "episode"):
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"env must be a gymnasium.Env, got {type(env).__name__}")
+        if not isinstance(directory, (str, os.PathLike)):
+            raise TypeError(f"directory must be a str or os.PathLike, got {type(directory).__name__}")
+        if not isinstance(name_prefix, str) or not name_prefix or any(c in name_prefix for c in "/\\\0") \
+                or name_prefix in (".", ".."):
+            raise ValueError(f"name_prefix={name_prefix!r} must be a file-name stem (no path separators)")
         base = env.unwrapped
         if getattr(getattr(base, "configs", None), "slam", None) is None or base.configs.slam.slam != "ekf":
             raise ValueError("RecordSLAMTrace records the feature SLAM: make the environment with slam='ekf'")
+        try:
+            os.makedirs(directory, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"{directory}: cannot write traces there ({exc.strerror or exc})") from None
+        if not os.access(directory, os.W_OK):
+            raise ValueError(f"{directory}: cannot write traces there (not writable)")
         gym.utils.RecordConstructorArgs.__init__(self, directory=directory, name_prefix=name_prefix)
         gym.Wrapper.__init__(self, env)
         self.directory, self.name_prefix = directory, name_prefix
