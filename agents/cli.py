@@ -327,19 +327,25 @@ def _choices(text: str, allowed: tuple[str, ...], flag: str) -> list[str]:
     return values
 
 
+MAX_LEVELS = 1000  # noise levels of one sweep
+
+
 def _level_range(text: str) -> list[int]:
     """'10-120' (steps of 10), '10-120:20', or '10,30,60'."""
     try:
         if "-" in text:
             span, _, step = text.partition(":")
             lo, hi = (int(v) for v in span.split("-"))
-            levels = list(range(lo, hi + 1, int(step) if step else 10))
+            stride = int(step) if step else 10
+            if stride <= 0 or (hi - lo) // stride + 1 > MAX_LEVELS:
+                raise SystemExit(f"--levels {text!r}: at most {MAX_LEVELS} levels, with a positive step")
+            levels = list(range(lo, hi + 1, stride))
         else:
             levels = [int(v) for v in text.split(",")]
     except ValueError:
         raise SystemExit(f"--levels {text!r}: use LO-HI[:STEP] or a comma list of deg/s") from None
-    if not levels or min(levels) <= 0:
-        raise SystemExit(f"--levels {text!r}: noise levels must be positive deg/s")
+    if not levels or min(levels) <= 0 or len(levels) > MAX_LEVELS:
+        raise SystemExit(f"--levels {text!r}: 1 to {MAX_LEVELS} noise levels, each a positive deg/s")
     return levels
 
 

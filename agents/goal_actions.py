@@ -47,6 +47,8 @@ FOLLOWER_KEYS = ("pose_estimate", "ranges")
 # something is left to see (the policy learns which frontier to take, as in Niroui et al., RA-L
 # 2019); "frontier" falls back to "point" when no frontier lies in the window.
 TARGETS = ("point", "frontier")
+# Frontier clusters a goal policy may choose among (each a slot of the action and the observation).
+MAX_CANDIDATES = 64
 MIN_FRONTIER_DISTANCE = 0.6  # metres: a frontier under the robot is seen by looking round, not by driving
 # Frontier choices give a goal up when a decision ends farther than ARRIVED from it after a bump or
 # having come less than MIN_PROGRESS nearer; frontier cells within UNREACHABLE_RADIUS of a goal
@@ -89,7 +91,7 @@ class GoalFollower:
         self.reach = check.number("reach", reach, 0.0, low_open=True)
         self.decision_steps = check.integer("decision_steps", decision_steps, 1)
         self.target = check.choice("target", target, TARGETS)
-        self.candidates = check.integer("candidates", candidates, 0)
+        self.candidates = check.integer("candidates", candidates, 0, MAX_CANDIDATES)
         if self.candidates and self.target != "point":
             raise ValueError(f"target={self.target!r} applies to point goals: with candidates={self.candidates} "
                              "the goal is a frontier already (set candidates=0 for point goals)")

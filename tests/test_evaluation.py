@@ -402,3 +402,13 @@ def test_demo_and_noise_sweep_refuse_a_bad_out_or_seed_in_one_line(tmp_path, cap
         with pytest.raises(SystemExit):
             main(argv)
         assert "--seed: must be a non-negative integer" in capsys.readouterr().err
+
+
+def test_noise_sweep_levels_and_goal_candidates_are_bounded():
+    from agents.goal_actions import GoalFollower
+
+    for levels in ("1-1000000000000", "10-120:0", "10-120:-5"):
+        with pytest.raises(SystemExit, match="--levels"):
+            main(["noise-sweep", "--paths", "1", "--levels", levels])
+    with pytest.raises(ValueError, match="candidates=1000 must lie in"):
+        GoalFollower(candidates=1000)

@@ -73,6 +73,10 @@ def env():
         ([[0.0, 0.0]], "shape"),
         ("forward", "action"),
         (None, "action"),
+        (["0.5", "0.5"], "two real numbers"),
+        (np.array([0.5 + 1j, 0.5]), "two real numbers"),
+        ([True, False], "two real numbers"),
+        ([[0.5], 0.5], "action"),
     ],
 )
 def test_bad_actions_are_value_errors(env, action, message):

@@ -439,9 +439,12 @@ class ScoutSLAMEnv(gym.Env):
 
     def _checked_action(self, action) -> np.ndarray:
         try:
-            a = np.asarray(action, dtype=np.float64)
+            a = np.asarray(action)
         except (TypeError, ValueError):
-            raise ValueError(f"action must be two numbers [left, right], got {action!r}") from None
+            a = None
+        if a is None or a.dtype.kind not in "iuf":  # strings, complex numbers, booleans, ragged lists
+            raise ValueError(f"action must be two real numbers [left, right], got {action!r}") from None
+        a = a.astype(np.float64, copy=False)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,) [left, right wheel speed], got shape {a.shape}")
         if not (math.isfinite(a[0]) and math.isfinite(a[1])):
