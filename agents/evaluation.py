@@ -247,18 +247,24 @@ def parse_config(text: str) -> dict:
 
 
 def _top_level_items(text: str) -> list[str]:
-    """``text`` split on the commas outside brackets, braces and quotes, so that values like
-    ``camera_shape=[36,64]`` or ``slam_config={"a": 1, "b": 2}`` stay whole."""
-    items, depth, quote, start = [], 0, None, 0
+    """``text`` split on the commas outside brackets and braces (and outside the JSON strings
+    within them, or a value that starts with a quote), so that values like
+    ``camera_shape=[36,64]`` or ``slam_config={"a": 1, "b": 2}`` stay whole; an apostrophe inside
+    a plain value (``layout=Bob's.layout``) is only a character."""
+    items, depth, quote, escaped, start = [], 0, None, False, 0
     for k, ch in enumerate(text):
         if quote:
-            if ch == quote and text[k - 1] != "\\":
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == quote:
                 quote = None
-        elif ch in "\"'":
+        elif ch in "\"'" and (depth or text[k - 1:k] == "="):
             quote = ch
-        elif ch in "[{(":
+        elif ch in "[{":
             depth += 1
-        elif ch in "]})":
+        elif ch in "]}":
             depth = max(depth - 1, 0)
         elif ch == "," and depth == 0:
             items.append(text[start:k])

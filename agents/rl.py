@@ -208,6 +208,8 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
         raise ValueError(f"--resume: {checkpoint} was trained with --goal-candidates {int(saved.get('candidates', 0))}"
                          f"; resume it with the same")
     resumed_at = int(saved.get("env_steps", saved.get("num_timesteps", 0))) if resume else 0
+    if resume:
+        _eval_rows(os.path.join(out, "eval.csv"))  # a file it cannot read fails before any worker starts
     vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, vec_env_cls=vec_cls,
                        env_kwargs={**kwargs, "max_episode_steps": max_episode_steps},

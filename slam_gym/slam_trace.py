@@ -177,7 +177,7 @@ class SLAMTrace:
 
     @classmethod
     def _from_arrays(cls, a: dict) -> "SLAMTrace":
-        from slam_gym.slam import FeatureSLAMConfig, sensor_noise
+        from slam_gym.slam import sensor_noise
 
         if str(a["format"]) != FORMAT:
             raise ValueError(f"format {str(a['format'])!r}, expected {FORMAT!r}")
@@ -252,11 +252,6 @@ class SLAMTrace:
                     raise ValueError(f"{name}: {exc}") from None
         if len(contacts) and np.abs(np.hypot(contacts[:, 0], contacts[:, 1]) - 1.0).max() > 1e-6:
             raise ValueError("contacts must be unit vectors (the directions into the walls)")
-        if meta.get("config") is not None:
-            try:
-                FeatureSLAMConfig.from_dict(meta["config"])
-            except (ValueError, TypeError) as exc:
-                raise ValueError(f"meta config: {exc}") from None
         seed = meta.get("seed")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise ValueError(f"meta seed {seed!r} must be a non-negative integer or null")
@@ -307,21 +302,23 @@ def _checked_step(k: int, s: SLAMInput) -> SLAMInput:
             raise ValueError(f"trace step {k}: {name} has shape {out.shape}, expected {expected}")
         return out
 
-    if not isinstance(s.bumped, (bool, np.bool_)):
-        raise ValueError(f"trace step {k}: bumped must be a bool, got {type(s.bumped).__name__}")
-    z = floats("z", np.zeros((0, 2)) if s.z is None else s.z, "any", (2,))
-    m = len(z)
-    ids = None
-    if s.true_ids is not None:
-        ids = np.asarray(s.true_ids)
-        if ids.shape != (m,) or (m and ids.dtype.kind not in "iu"):
-            raise ValueError(f"trace step {k}: true_ids must be {m} integers, got shape {ids.shape} {ids.dtype}")
-        ids = ids.astype(np.int64)
+    from slam_gym.slam.inputs import checked_flag, checked_ids
+
+    try:
+        bumped = checked_flag("bumped", s.bumped)
+        z = floats("z", np.zeros((0, 2)) if s.z is None else s.z, "any", (2,))
+        m = len(z)
+        ids = None if s.true_ids is None else checked_ids("true_ids", s.true_ids, m)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(str(exc) if str(exc).startswith("trace step") else f"trace step {k}: {exc}") from None
+    R = None
+    if s.R is not None:  # one (2, 2) for the step's observations, or one each
+        R = floats("R", s.R, shape=(2, 2)) if np.shape(s.R) == (2, 2) else floats("R", s.R, m, (2, 2))
+        R = np.broadcast_to(R, (m, 2, 2)) if R.shape == (2, 2) else R
     return SLAMInput(floats("u", s.u, shape=(3,)), floats("Q", s.Q, shape=(3, 3)), z,
-                     np.zeros((m, 2)) if s.attrs is None else floats("attrs", s.attrs, m, (2,)), bool(s.bumped),
+                     np.zeros((m, 2)) if s.attrs is None else floats("attrs", s.attrs, m, (2,)), bumped,
                      np.zeros((0, 2)) if s.contacts is None else floats("contacts", s.contacts, "any", (2,)),
-                     ids, None if s.true_pose is None else floats("true_pose", s.true_pose, shape=(3,)),
-                     None if s.R is None else floats("R", s.R, m, (2, 2)))
+                     ids, None if s.true_pose is None else floats("true_pose", s.true_pose, shape=(3,)), R)
 
 
 def _stack(blocks: list) -> np.ndarray:

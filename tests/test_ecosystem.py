@@ -147,7 +147,7 @@ def test_numpy_scalars_of_the_right_kind_are_accepted(kwargs):
 
 @pytest.mark.parametrize("kwargs, name", [({"dt": fractions.Fraction(1, 10)}, "dt"),
                                           ({"max_detections": True}, "max_detections"),
-                                          ({"sensor_range": np.bool_(True)}, "max_range"),
+                                          ({"sensor_range": np.bool_(True)}, "sensor_range"),
                                           ({"memory_limit": 2.0}, "memory_limit"),
                                           ({"max_episode_steps": True}, "max_episode_steps"),
                                           ({"camera_height": 3}, "camera_height"),

@@ -392,6 +392,11 @@ def test_config_values_parse_as_json_or_python_literals():
     text = 'slam_config={"relocation": {"archive": 0}, "kidnap": {"recovery_sigma": null}},layout="a,b"'
     assert parse_config(text) == {"slam_config": {"relocation": {"archive": 0}, "kidnap": {"recovery_sigma": None}},
                                   "layout": "a,b"}
+    # an apostrophe in a plain value is a character; an escaped backslash ends a JSON string
+    assert parse_config("layout=/data/Bob's maps/x.layout,slam=ekf") == {"layout": "/data/Bob's maps/x.layout",
+                                                                          "slam": "ekf"}
+    assert parse_config('slam_config={"p": "a\\\\"},clutter_rate=0.5') == {"slam_config": {"p": "a\\"},
+                                                                           "clutter_rate": 0.5}
 
 
 def test_demo_and_noise_sweep_refuse_a_bad_out_or_seed_in_one_line(tmp_path, capsys):

@@ -82,6 +82,7 @@ def test_from_edges_refuses_poses_the_edges_overrun_and_graphs_of_no_pose():
             PoseGraph.from_edges([0], [1], [[1.0, 0.0, 0.0]], [I3], **kwargs)
     with pytest.raises(ValueError, match="edge indices must be integers"):
         PoseGraph.from_edges([0.7], [1], [[1.0, 0.0, 0.0]], [I3])
+    assert len(PoseGraph.from_edges([0.0], [1.0], [[1.0, 0.0, 0.0]], [I3]).poses) == 2  # read by np.loadtxt
     with pytest.raises(ValueError, match="at least one pose"):
         PoseGraph.from_edges([], [], np.zeros((0, 3)), np.zeros((0, 3, 3)))
     assert len(PoseGraph.from_edges([], [], np.zeros((0, 3)), np.zeros((0, 3, 3)), n_poses=1).poses) == 1

@@ -74,13 +74,13 @@ def test_config_is_frozen_grouped_and_accepts_dicts_for_groups():
     ("Q", np.array([[1e-4, 1e-5, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]), "Q must be symmetric"),
     ("u", np.array([1e300, 0.0, 0.0]), "within 1e+06"),
     ("R", np.eye(2) * 1e300, "R must be finite and within 1e+06"),
-    ("z", np.array([[-1.0, 0.0]]), "ranges must be positive"),
-    ("attrs", np.array([[0.0, -0.1]]), "bar lengths not negative"),
+    ("z", np.array([[-1.0, 0.0]]), "ranges must not lie more than 5 range SDs of R below zero"),
     ("z", None, "z must be an array of numbers"),
     ("u", ["a", "b", "c"], "u must be an array of numbers"),
     ("u", np.array([0.01j, 0.0, 0.0]), "u must be real numbers"),
     ("bumped", "no", "bumped must be a bool"),
     ("bumped", np.array([True, False]), "bumped must be a bool"),
+    ("bumped", 0.5, "bumped must be a bool"),
 ])
 def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, value, needle):
     slam = FeatureSLAM(FeatureSLAMConfig(), np.random.default_rng(0))
@@ -94,11 +94,25 @@ def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, 
     slam.step(np.zeros(3), np.eye(3) * 1e-4, np.zeros((0, 2)), np.zeros(0), np.eye(2) * 1e-4)  # an empty scan
 
 
+def test_inputs_a_log_may_hold_are_taken_as_they_are_meant():
+    """A range just below zero (noise on a landmark beside the sensor), a bumper read as 0.0 / 1.0
+    or a 0-d array, ids as integral floats, a float32 covariance a little asymmetric, and a
+    geo-referenced start pose are accepted."""
+    slam = FeatureSLAM(FeatureSLAMConfig(association="known"), np.random.default_rng(0))
+    slam.reset([512345.0, 5412345.0, 0.3])
+    Q = (np.array([[1.0, 0.3, 0.0], [0.3, 2.0, 0.1], [0.0, 0.1, 0.5]], np.float32) * 1e-4)
+    Q[0, 1] *= np.float32(1.0 + 2e-7)  # float32 rounding
+    for bumped in (0.0, 1.0, np.array(True), np.int64(0)):
+        slam.step(np.array([0.01, 0.0, 0.0]), Q, np.array([[-0.005, 0.1], [1.0, 0.0]]), None,
+                  np.diag([0.01**2, 0.01**2]), known_ids=np.array([0.0, 1.0]), bumped=bumped)
+    assert slam.t == 4 and np.isfinite(slam.ekf.P).all()
+
+
 @pytest.mark.parametrize("call,error,needle", [
     (lambda: FeatureSLAM("jcbb"), TypeError, "config must be a FeatureSLAMConfig"),
     (lambda: FeatureSLAM(rng=5), TypeError, "rng must be a numpy.random.Generator"),
-    (lambda: FeatureSLAM().reset([np.nan, 0.0, 0.0]), ValueError, "pose0 must be a finite [x, y, theta]"),
-    (lambda: FeatureSLAM().reset([0.0, 0.0]), ValueError, "pose0 must be a finite [x, y, theta]"),
+    (lambda: FeatureSLAM().reset([np.nan, 0.0, 0.0]), ValueError, "pose0 must be finite"),
+    (lambda: FeatureSLAM().reset([0.0, 0.0]), ValueError, "pose0 must be [x, y, theta] of shape (3,)"),
 ])
 def test_a_bad_configuration_generator_or_start_pose_is_refused_naming_it(call, error, needle):
     with pytest.raises(error, match=re.escape(needle)):

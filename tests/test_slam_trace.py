@@ -386,6 +386,13 @@ def test_save_refuses_what_load_would_refuse_and_keeps_the_file_it_would_replace
     trace.steps[1] = SLAMInput(**{**good_step.__dict__, "attrs": None})  # point landmarks: zero bars
     trace.save(str(tmp_path / "points.npz"))
     assert np.array_equal(SLAMTrace.load(str(tmp_path / "points.npz")).steps[1].attrs, np.zeros((len(good_step.z), 2)))
+    # what FeatureSLAM.step takes is saved too: a bumper of 0/1, one R for the step, ids as floats
+    m = len(good_step.z)
+    trace.steps[1] = SLAMInput(**{**good_step.__dict__, "bumped": 1, "R": np.diag([1e-4, 2e-4]),
+                                  "true_ids": np.asarray(good_step.true_ids, float)})
+    trace.save(str(tmp_path / "loose.npz"))
+    step = SLAMTrace.load(str(tmp_path / "loose.npz")).steps[1]
+    assert step.bumped is True and step.R.shape == (m, 2, 2) and np.array_equal(step.true_ids, good_step.true_ids)
 
 
 def test_a_saved_trace_is_an_ordinary_readable_file(tmp_path):

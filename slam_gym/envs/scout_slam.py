@@ -442,6 +442,11 @@ class ScoutSLAMEnv(gym.Env):
             a = np.asarray(action)
         except (TypeError, ValueError):
             a = None
+        if a is not None and a.dtype.kind == "O":  # Fractions, Decimals, numbers of mixed types
+            try:
+                a = np.array([float(v) for v in a.ravel()]).reshape(a.shape) if a.ndim else np.array(float(a.item()))
+            except (TypeError, ValueError):
+                a = None
         if a is None or a.dtype.kind not in "iuf":  # strings, complex numbers, booleans, ragged lists
             raise ValueError(f"action must be two real numbers [left, right], got {action!r}") from None
         a = a.astype(np.float64, copy=False)

@@ -296,8 +296,8 @@ class PoseGraph:
 
         See :func:`chained_poses`; ``position_edges`` are the ``position_*`` keyword fields.
         """
-        i = np.asarray(i)
-        j = np.asarray(j)
+        i = _integral(np.asarray(i))
+        j = _integral(np.asarray(j))
         if i.size and not (np.issubdtype(i.dtype, np.integer) and np.issubdtype(j.dtype, np.integer)):
             raise ValueError("SE(2) edge indices must be integers")
         i, j = i.astype(np.int64).reshape(-1), j.astype(np.int64).reshape(-1)
@@ -313,6 +313,14 @@ class PoseGraph:
             raise ValueError(f"n_poses={n} must be in [{max(needed, 1)}, {MAX_POSES}]{named}")
         poses = chained_poses(n, i, j, z, first_pose)
         return cls(poses, i, j, z, information, **position_edges)
+
+
+def _integral(a: np.ndarray) -> np.ndarray:
+    """Integral floats (indices read as numbers, e.g. by ``np.loadtxt``) as int64; other arrays
+    as they are."""
+    if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+        return a.astype(np.int64)
+    return a
 
 
 def chained_poses(n: int, i: np.ndarray, j: np.ndarray, z: np.ndarray, first_pose=(0.0, 0.0, 0.0)) -> np.ndarray:

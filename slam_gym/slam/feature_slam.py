@@ -119,7 +119,7 @@ from .ekf import FeatureEKF
 from .feature_table import FeatureTable
 from .geometry import range_bearing
 from .kidnap import KidnapDetector
-from .inputs import MAX_MAGNITUDE, check_covariance3, checked_pose, floats
+from .inputs import MAX_MAGNITUDE, checked_flag, checked_ids, checked_pose, floats, symmetric_psd3
 from .lost_submap import submap_points, submap_scan
 from .noise_adaptation import SensorNoiseScale
 from . import kidnap_evidence, map_maintenance, persistence
@@ -237,13 +237,13 @@ class FeatureSLAM:
             directions (then ``bumped`` alone widens the motion noise).
 
         Returns the ``StepReport``. Wrong shapes, values that are not finite or beyond 1e6, a ``Q``
-        that is not symmetric positive semi-definite, ranges that are not positive and bar lengths
-        below zero raise ``ValueError`` naming the argument (a ``bumped`` that is no bool:
+        that is not symmetric positive semi-definite and ranges more than 5 range SDs below zero
+        raise ``ValueError`` naming the argument (a ``bumped`` that is no bool, 0 or 1:
         ``TypeError``), before the filter changes."""
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
-        bumped = _checked_bumped(bumped)
+        bumped = checked_flag("bumped", bumped)
         given = (u, Q, R, bumped, contacts)  # what the map built while lost is given (``_step_submap``)
         R = self.noise.scaled(R)
         self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
@@ -919,34 +919,14 @@ def _checked_rng(rng) -> np.random.Generator:
     return rng
 
 
-def _checked_bumped(bumped) -> bool:
-    """The bumper flag as a bool, or a ``TypeError`` (a string or an array is no flag)."""
-    if isinstance(bumped, (bool, np.bool_)):
-        return bool(bumped)
-    if isinstance(bumped, (int, np.integer)) and bumped in (0, 1):
-        return bool(bumped)
-    raise TypeError(f"bumped must be a bool, got {type(bumped).__name__} {bumped!r}")
-
-
-def _checked_ids(known_ids, m: int) -> np.ndarray:
-    """``known_ids`` as int64 (m,): integers (or integral floats), -1 for clutter, else a
-    ``ValueError`` naming them."""
-    ids = np.asarray(known_ids)
-    if ids.dtype.kind == "f" and np.isfinite(ids).all() and (ids == np.round(ids)).all():
-        ids = ids.astype(np.int64)
-    if ids.dtype.kind not in "iu" or (ids.size and (ids.min() < -1 or ids.max() > np.iinfo(np.int64).max)):
-        raise ValueError(f"known_ids must be feature ids (integers >= 0) or -1 for clutter, got {ids.dtype} values")
-    ids = ids.astype(np.int64).reshape(-1)
-    if len(ids) != m:
-        raise ValueError(f"known_ids must have one id per observation ({m}), got {len(ids)}")
-    return ids
+_RANGE_SD_BELOW_ZERO = 5.0
 
 
 def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     """``FeatureSLAM.step``'s inputs as float arrays of their documented shapes (an empty scan may
     come as any empty array), or a ``ValueError`` naming the one that is wrong: shapes, values
     that are not finite or beyond ``MAX_MAGNITUDE``, a ``Q`` that is not symmetric positive
-    semi-definite, ranges that are not positive, bar lengths below zero."""
+    semi-definite, ranges more than 5 range SDs below zero."""
     u, Q, z = floats("u", u), floats("Q", Q), floats("z", z)
     if z.size == 0:
         z = z.reshape(0, 2)
@@ -965,12 +945,14 @@ def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
         raise ValueError("u, Q, z and attrs must be finite")
     if np.abs(values).max() > MAX_MAGNITUDE:
         raise ValueError(f"u, Q, z and attrs must lie within {MAX_MAGNITUDE:g} (metres, radians)")
-    check_covariance3("Q", Q)
-    if m and (z[:, 0].min() <= 0.0 or attrs[:, 1].min() < 0.0):
-        raise ValueError("z ranges must be positive and attrs bar lengths not negative")
+    Q = symmetric_psd3("Q", Q)
     R = sensor_noise.checked(R, m)
+    # A noisy range near zero may come out below it; one far below is no range at all (it would
+    # map the landmark behind the robot).
+    if m and (z[:, 0] + _RANGE_SD_BELOW_ZERO * np.sqrt(sensor_noise.range_variances(R, m))).min() < 0.0:
+        raise ValueError(f"z ranges must not lie more than {_RANGE_SD_BELOW_ZERO:g} range SDs of R below zero")
     if known_ids is not None:
-        known_ids = _checked_ids(known_ids, m)
+        known_ids = checked_ids("known_ids", known_ids, m)
     elif association == "known":
         raise ValueError("association='known' needs known_ids (the simulator's feature ids, -1 for clutter)")
     return u, Q, z, attrs, R, known_ids
