@@ -178,6 +178,9 @@ def train(timesteps: int, seed: int, out: str, n_envs: int = 2, policy_type: str
             raise ValueError(f"{name}={value!r} must be an integer {bound}")
     if minutes is not None and not (np.isfinite(minutes) and minutes > 0):
         raise ValueError(f"minutes={minutes!r} must be a positive number")
+    owned = sorted(set(config or {}) & {"observation_keys", "flatten_observation", "max_episode_steps"})
+    if owned:
+        raise ValueError(f"config {owned} is set by the trainer (--keys, --policy-type, --max-steps); give it there")
     torch.set_num_threads(1)
     config = {**TRAIN_CONFIG, **(config or {})}
     kwargs = env_kwargs_for(policy_type, keys, config, actions)

@@ -239,7 +239,14 @@ _APPEARANCE_SHORTCUTS = {"estimator": (None, "estimator")}
 
 def resolve_slam(slam: SlamConfig, sensor: FeatureSensorConfig, explicit=()) -> SlamConfig:
     """``slam`` with ``slam_config`` resolved against the shortcut keywords and the simulated
-    ``sensor`` (module docstring); ``explicit``: the shortcut keywords the user gave."""
+    ``sensor`` (module docstring); ``explicit``: the shortcut keywords the user gave. A shortcut
+    of another SLAM than ``slam`` raises ``ValueError`` (it would be ignored)."""
+    applies = {"ekf": _FEATURE_SHORTCUTS, "appearance": _APPEARANCE_SHORTCUTS}.get(slam.slam, {})
+    defaults = {f.name: f.default for f in fields(SlamConfig)}
+    for keyword in sorted(set(explicit) & (set(_FEATURE_SHORTCUTS) | set(_APPEARANCE_SHORTCUTS)) - set(applies)):
+        if getattr(slam, keyword) != defaults[keyword]:  # a default passed along says nothing
+            owner = "ekf" if keyword in _FEATURE_SHORTCUTS else "appearance"
+            raise ValueError(f"{keyword}={getattr(slam, keyword)!r} applies to slam={owner!r}, not slam={slam.slam!r}")
     if slam.slam == "ekf":
         cls, shortcuts = FeatureSLAMConfig, _FEATURE_SHORTCUTS
     elif slam.slam == "appearance":

@@ -335,7 +335,8 @@ def test_training_refuses_bad_arguments_before_it_touches_an_earlier_run(tmp_pat
         (out / name).write_text("kept")
     base = ["train", "--timesteps", "10", "--envs", "1", "--out", str(out)]
     for argv, needle in ((["--seed", "-1"], None), (["--envs", "1000"], "n_envs=1000"),
-                         (["--rollout-steps", "1000000000"], "rollout_steps")):
+                         (["--rollout-steps", "1000000000"], "rollout_steps"),
+                         (["--config", "max_episode_steps=5"], "is set by the trainer")):
         with pytest.raises(SystemExit) as err:
             main(base + argv)
         assert needle is None or needle in str(err.value)

@@ -124,7 +124,9 @@ class ScoutSLAMEnv(gym.Env):
       ("jcbb", "nn", "known"), ``memory_limit``, ``freshness_probability``, ``estimator``
       ("batch", "iekf", "spring"), ``slam_config`` (a ``FeatureSLAMConfig`` or
       ``AppearanceSLAMConfig``, or a nested dict of its fields: every setting of the SLAM; see
-      ``slam_gym.config``);
+      ``slam_gym.config``). ``association``, ``memory_limit`` and ``freshness_probability``
+      apply to ``slam="ekf"``, ``estimator`` to ``"appearance"``; set to other than their
+      defaults for another SLAM they raise ``ValueError``;
     - environment (``EnvConfig``): ``observation_keys``, ``flatten_observation``,
       ``reward_exploration``, ``reward_collision``, ``reward_map_error``, ``max_episode_steps``,
       ``local_map_size``, ``local_map_resolution``, ``local_map_scales``, ``local_map_frontiers``,
