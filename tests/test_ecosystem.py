@@ -126,7 +126,7 @@ def test_rgb_array_list_still_gets_gymnasiums_render_collection():
 
 
 @pytest.mark.parametrize("kwargs", [{"max_detections": np.int64(3)}, {"sensor_range": np.float32(2.5)},
-                                    {"memory_limit": np.int32(40)}, {"camera_shape": (np.int64(36), np.int64(64))},
+                                    {"memory_limit": np.int32(40), "slam": "ekf"}, {"camera_shape": (np.int64(36), np.int64(64))},
                                     {"dt": np.float64(0.1)}, {"local_map_size": np.int16(32)}])
 def test_numpy_scalars_of_the_right_kind_are_accepted(kwargs):
     env = gym.make("ScoutSLAM-v0", **{**FAST, **kwargs})
