@@ -171,3 +171,12 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.g2o"]
     # Permissions of a plain open(), not mkstemp's 0600.
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_a_line_too_long_for_g2o_is_refused_naming_file_and_line(tmp_path):
+    from slam_gym.posegraph.g2o import MAX_LINE_BYTES
+
+    p = tmp_path / "long.g2o"
+    p.write_bytes(b"VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 " + b"1 " * MAX_LINE_BYTES + b"\n")
+    with pytest.raises(ValueError, match=r"long.g2o:2: a line of more than"):
+        read_g2o(p)

@@ -65,6 +65,11 @@ def _upper_to_matrix(u: list[float], dim: int) -> np.ndarray:
     return m + np.triu(m, 1).T
 
 
+# A g2o line holds a tag and at most a dozen numbers; one longer than this is no g2o line, and is
+# refused having read no more of it.
+MAX_LINE_BYTES = 1 << 16
+
+
 def read_g2o(path: str | os.PathLike) -> PoseGraph:
     """Read a 2D g2o file into a :class:`PoseGraph` (see the module docstring for the format)."""
     path = Path(path)
@@ -73,7 +78,10 @@ def read_g2o(path: str | os.PathLike) -> PoseGraph:
     places: list[tuple[int, int, list[float], np.ndarray, int]] = []
     fixed: list[tuple[int, int]] = []
     with open(path, "rb") as f:
-        for lineno, raw in enumerate(f, start=1):
+        for lineno, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
+            if len(raw) > MAX_LINE_BYTES:
+                raise ValueError(f"{path}:{lineno}: a line of more than {MAX_LINE_BYTES} bytes (a g2o line is a tag "
+                                 "and a dozen numbers)")
             skipped = 3 if lineno == 1 and raw.startswith(b"\xef\xbb\xbf") else 0  # a byte-order mark is not a tag
             try:
                 line = raw[skipped:].decode("utf-8")
