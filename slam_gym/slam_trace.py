@@ -288,37 +288,35 @@ def _declared_bytes(archive: zipfile.ZipFile) -> int:
 
 def _checked_step(k: int, s: SLAMInput) -> SLAMInput:
     """Step ``k`` of a trace to save, with float arrays of its documented shapes (``attrs`` None:
-    zeros, point landmarks; ``contacts`` None: none), or a ``ValueError`` naming the step and
-    the field."""
-    def floats(name, value, rows=None, shape=()):
-        try:
-            out = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"trace step {k}: {name} must be numbers ({exc})") from None
+    zeros, point landmarks; ``contacts`` None: none; one ``R`` (2, 2) for the step: one per
+    observation), or a ``ValueError`` naming the step and the field."""
+    from slam_gym.slam.inputs import checked_flag, checked_ids, floats
+
+    def shaped(name, value, rows=None, shape=()):
+        # rows: None (exactly ``shape``), "any" (any number of rows of ``shape``) or a count
+        out = floats(name, value)
         if rows is not None and out.size == 0:
             out = out.reshape((0, *shape))
-        expected = shape if rows is None else ((len(out) if rows == "any" else rows), *shape)
-        if out.shape != expected or (rows == "any" and out.ndim != 1 + len(shape)):
-            raise ValueError(f"trace step {k}: {name} has shape {out.shape}, expected {expected}")
+        expected = shape if rows is None else ((len(out) if out.ndim and rows == "any" else rows), *shape)
+        if out.shape != expected:
+            raise ValueError(f"{name} has shape {out.shape}, expected {expected}")
         return out
 
-    from slam_gym.slam.inputs import checked_flag, checked_ids
-
     try:
-        bumped = checked_flag("bumped", s.bumped)
-        z = floats("z", np.zeros((0, 2)) if s.z is None else s.z, "any", (2,))
+        z = shaped("z", np.zeros((0, 2)) if s.z is None else s.z, "any", (2,))
         m = len(z)
-        ids = None if s.true_ids is None else checked_ids("true_ids", s.true_ids, m)
+        R = None
+        if s.R is not None:
+            R = shaped("R", s.R, shape=(2, 2)) if np.shape(s.R) == (2, 2) else shaped("R", s.R, m, (2, 2))
+            R = np.broadcast_to(R, (m, 2, 2)) if R.ndim == 2 else R
+        return SLAMInput(shaped("u", s.u, shape=(3,)), shaped("Q", s.Q, shape=(3, 3)), z,
+                         np.zeros((m, 2)) if s.attrs is None else shaped("attrs", s.attrs, m, (2,)),
+                         checked_flag("bumped", s.bumped),
+                         np.zeros((0, 2)) if s.contacts is None else shaped("contacts", s.contacts, "any", (2,)),
+                         None if s.true_ids is None else checked_ids("true_ids", s.true_ids, m),
+                         None if s.true_pose is None else shaped("true_pose", s.true_pose, shape=(3,)), R)
     except (TypeError, ValueError) as exc:
-        raise ValueError(str(exc) if str(exc).startswith("trace step") else f"trace step {k}: {exc}") from None
-    R = None
-    if s.R is not None:  # one (2, 2) for the step's observations, or one each
-        R = floats("R", s.R, shape=(2, 2)) if np.shape(s.R) == (2, 2) else floats("R", s.R, m, (2, 2))
-        R = np.broadcast_to(R, (m, 2, 2)) if R.shape == (2, 2) else R
-    return SLAMInput(floats("u", s.u, shape=(3,)), floats("Q", s.Q, shape=(3, 3)), z,
-                     np.zeros((m, 2)) if s.attrs is None else floats("attrs", s.attrs, m, (2,)), bumped,
-                     np.zeros((0, 2)) if s.contacts is None else floats("contacts", s.contacts, "any", (2,)),
-                     ids, None if s.true_pose is None else floats("true_pose", s.true_pose, shape=(3,)), R)
+        raise ValueError(f"trace step {k}: {exc}") from None
 
 
 def _stack(blocks: list) -> np.ndarray:

@@ -949,7 +949,7 @@ def _checked_inputs(u, Q, z, attrs, R, known_ids, association: str):
     R = sensor_noise.checked(R, m)
     # A noisy range near zero may come out below it; one far below is no range at all (it would
     # map the landmark behind the robot).
-    if m and (z[:, 0] + _RANGE_SD_BELOW_ZERO * np.sqrt(sensor_noise.range_variances(R, m))).min() < 0.0:
+    if m and (z[:, 0] + _RANGE_SD_BELOW_ZERO * (math.sqrt(R[0, 0]) if R.ndim == 2 else np.sqrt(R[:, 0, 0]))).min() < 0.0:
         raise ValueError(f"z ranges must not lie more than {_RANGE_SD_BELOW_ZERO:g} range SDs of R below zero")
     if known_ids is not None:
         known_ids = checked_ids("known_ids", known_ids, m)

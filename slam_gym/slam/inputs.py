@@ -21,12 +21,14 @@ def floats(name: str, value) -> np.ndarray:
     complex numbers, ragged lists)."""
     if value is None:
         raise ValueError(f"{name} must be an array of numbers, got None")
-    if np.iscomplexobj(value):
-        raise ValueError(f"{name} must be real numbers, got complex")
     try:
-        return np.asarray(value, dtype=float)
+        array = np.asarray(value)
+        real = array.dtype.kind != "c"
+        if real:
+            return array.astype(float, copy=False)  # one conversion: the step's inputs pass here
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be an array of numbers ({exc})") from None
+    raise ValueError(f"{name} must be real numbers, got complex")
 
 
 def checked_pose(name: str, pose) -> np.ndarray:

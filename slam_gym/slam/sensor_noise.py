@@ -71,12 +71,6 @@ def checked(R, m: int) -> np.ndarray:
     return R
 
 
-def range_variances(R: np.ndarray, m: int) -> np.ndarray:
-    """(m,) the range variance of each observation under ``R`` ((2, 2) or (m, 2, 2))."""
-    R = np.asarray(R, float)
-    return np.full(m, R[0, 0]) if R.ndim == 2 else R[:, 0, 0]
-
-
 def is_shared(R: np.ndarray) -> bool:
     """Whether ``R`` is one covariance for every observation."""
     return R.ndim == 2
