@@ -14,7 +14,7 @@ from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 from slam_gym.slam.config import GateConfig, SensorModel
 from slam_gym.slam.ekf import FeatureEKF
 from slam_gym.slam.geometry import range_bearing
-from slam_gym.slam.heading_split import heading_components
+from slam_gym.slam.heading_split import heading_components, split_heading
 
 R = np.diag([0.02**2, math.radians(1.0) ** 2])
 FOV = math.radians(68.0)
@@ -39,6 +39,46 @@ def test_components_sum_to_the_prior():
     assert math.sqrt(Pc[2, 2]) == pytest.approx(0.1)
     np.testing.assert_allclose(mean, ekf.x, atol=1e-9)
     np.testing.assert_allclose(Pc + spread, P, rtol=0.03, atol=2e-3)
+
+
+def _gated_pairing(component, z):
+    """Observation i with feature i where inside its 99% individual gate, else unpaired."""
+    zhat, Hr, Hf = component.predict_observations()
+    assoc = np.full(len(z), -1, dtype=np.intp)
+    for i in range(len(z)):
+        cols = [0, 1, 2, 3 + 2 * i, 4 + 2 * i]
+        H = np.hstack([Hr[i], Hf[i]])
+        S = H @ component.P[np.ix_(cols, cols)] @ H.T + R
+        nu = z[i] - zhat[i]
+        nu[1] = wrap_angle(nu[1])
+        if nu @ np.linalg.solve(S, nu) <= 9.21:
+            assoc[i] = i
+    return assoc
+
+
+@pytest.mark.parametrize("invariant", [True, False])
+def test_a_split_learns_no_heading_from_features_placed_under_the_same_uncertainty(invariant):
+    """Two features placed from a pose whose heading SD is 0.6 rad, seen again at once: they turn
+    with the pose, so they say nothing of the heading. Every component of the split must pair them
+    (the invariant filter moves a component on the group, turning the robot and the features
+    together about the origin) and the prior collapsed to that hypothesis keeps the heading SD.
+    With the standard filter, whose corrections are additive, the far components misplace them by
+    the linearisation error (1 - cos 1.8) x 2.3 m, pair nothing there, and the split narrows the
+    heading on no evidence: the cartesian error is what the invariant form removes."""
+    ekf = FeatureEKF(np.zeros(3), invariant=invariant)
+    ekf.P = np.diag([1e-4, 1e-4, 0.6**2])
+    z = np.array([[2.3, 0.3], [2.0, -0.4]])
+    ekf.add_features(z, R)
+    split = split_heading(ekf, 0.125, 0.9, -math.log(3.0 * FOV), lambda comp: _gated_pairing(comp, z),
+                          lambda comp, assoc: comp.prepare_update(assoc, z, R).log_density)
+    assert split.assoc.tolist() == [0, 1]
+    assert split.dominant
+    heading_sd = math.sqrt(split.P[2, 2])
+    if invariant:
+        assert heading_sd > 0.55
+        np.testing.assert_allclose(split.x, ekf.x, atol=0.03)
+    else:
+        assert heading_sd < 0.45
 
 
 def _scan(pose, features, rng):

@@ -39,25 +39,34 @@ from .feature_columns import FeatureColumns
 from .geometry import polar_to_world
 
 
-def placed_points(pose, pose_cov, z, R):
+def placed_points(pose, pose_cov, z, R, scatter: bool = False):
     """World points (k, 2) of observations ``z`` (k, 2) [range, bearing] from ``pose`` and their
-    covariances (k, 2, 2): G_r P_pose G_r^T + G_z R G_z^T, ``R`` (k, 2, 2) or (2, 2)."""
+    covariances (k, 2, 2): G_r P_pose G_r^T + G_z R G_z^T, ``R`` (k, 2, 2) or (2, 2). With
+    ``scatter`` also the sensor's share G_z R G_z^T alone (k, 2, 2)."""
     pts, Gr, Gz = polar_to_world(pose, z)
-    cov = Gr @ np.asarray(pose_cov, float) @ Gr.transpose(0, 2, 1) + Gz @ np.asarray(R, float) @ Gz.transpose(0, 2, 1)
-    return pts, cov
+    sensor = Gz @ np.asarray(R, float) @ Gz.transpose(0, 2, 1)
+    cov = Gr @ np.asarray(pose_cov, float) @ Gr.transpose(0, 2, 1) + sensor
+    return (pts, cov, sensor) if scatter else (pts, cov)
 
 
-def gated_pairs(a, a_cov, b, b_cov, gate: float):
+def _pair_d2(d, a_cov, b_cov):
+    S = a_cov[:, None] + b_cov[None, :]
+    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    return mahalanobis_2d(d[..., 0], d[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 1], np.maximum(det, 1e-300))
+
+
+def gated_pairs(a, a_cov, b, b_cov, gate: float, rank=None):
     """One-to-one pairs (i, j) of points ``a`` (k, 2) and ``b`` (n, 2) whose difference is within
-    the chi-square ``gate`` of the sum of their covariances, nearest first (greedy). Returns two
-    index arrays."""
+    the chi-square ``gate`` of the sum of their covariances, nearest first (greedy). ``rank``:
+    (a_rank_cov, b_rank_cov), the covariances that measure "nearest" instead (the gate stays the
+    sum of ``a_cov`` and ``b_cov``). Returns two index arrays."""
     if len(a) == 0 or len(b) == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     d = a[:, None, :] - b[None, :, :]
-    S = a_cov[:, None] + b_cov[None, :]
-    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-    d2 = mahalanobis_2d(d[..., 0], d[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 1], np.maximum(det, 1e-300))
+    d2 = _pair_d2(d, a_cov, b_cov)
     ii, jj = np.nonzero(d2 <= gate)
+    if rank is not None and len(ii):
+        d2 = _pair_d2(d, *rank)
     order = np.argsort(d2[ii, jj], kind="stable")
     used_a, used_b = set(), set()
     out_a, out_b = [], []
@@ -72,15 +81,16 @@ def gated_pairs(a, a_cov, b, b_cov, gate: float):
 
 class CandidateList(FeatureColumns):
     """The candidates: world position ``points`` (n, 2) and covariance ``covs`` (n, 2, 2) of the
-    latest sighting, ``sightings`` (scans that saw it), ``distinct`` (those of them in which it
+    latest sighting, ``scatters`` (the sensor's share of that covariance), ``sightings`` (scans that saw it), ``distinct`` (those of them in which it
     could not be the mapped feature it falls beside), ``needed`` (telling sightings that make it a
     feature), ``first_seen`` and ``last_seen`` (steps) and ``misses``.
 
     The position is the latest sighting's, not an average of them: sightings from one drifting
     pose estimate are correlated, and an average would be overconfident."""
 
-    COLUMNS = (("points", float, (2,)), ("covs", float, (2, 2)), ("sightings", np.int64), ("distinct", np.int64),
-               ("needed", np.int64), ("first_seen", np.int64), ("last_seen", np.int64), ("misses", np.int64))
+    COLUMNS = (("points", float, (2,)), ("covs", float, (2, 2)), ("scatters", float, (2, 2)), ("sightings", np.int64),
+               ("distinct", np.int64), ("needed", np.int64), ("first_seen", np.int64), ("last_seen", np.int64),
+               ("misses", np.int64))
 
     def __init__(self, config: CandidateConfig):
         super().__init__()
@@ -103,9 +113,14 @@ class CandidateList(FeatureColumns):
             self.n_merged += len(j)
             self.remove(j)
 
-    def observe(self, pts, covs, distinct, needed, step: int, gate: float, in_view) -> np.ndarray:
+    def observe(self, pts, covs, distinct, needed, step: int, gate: float, in_view, scatters=None) -> np.ndarray:
         """The unpaired observations of one scan kept for evidence, at world points ``pts`` (k, 2)
-        with ``covs``: each re-sights the candidate within its gate or becomes a new one;
+        with ``covs``: each re-sights the candidate within its gate or becomes a new one (where
+        several are within a candidate's gate, the nearest by ``scatters``, the sensor's share of
+        ``covs`` (None: by ``covs``). The pose's share is left out of that choice: the pose error
+        moves every observation of a scan alike, and the candidate's placement shares most of it,
+        since it came from the same drifting estimate, a few steps earlier. Counted in, it would
+        make an offset across the line of sight look as likely as a far smaller one along it);
         ``distinct`` (k,): the sighting cannot be a mapped feature (it falls beside none, or each
         it falls beside paired another observation); ``needed`` (k,): the telling sightings that
         make its candidate a feature (a candidate keeps the fewest any of its sightings asked).
@@ -122,9 +137,11 @@ class CandidateList(FeatureColumns):
         if len(pts):
             distinct = np.asarray(distinct, bool)
             needed = np.asarray(needed, np.int64)
-            i, j = gated_pairs(pts, covs, self.points, self.covs, gate)
+            if scatters is None:
+                scatters = covs
+            i, j = gated_pairs(pts, covs, self.points, self.covs, gate, rank=(scatters, self.scatters))
             if len(j):
-                self.points[j], self.covs[j] = pts[i], covs[i]
+                self.points[j], self.covs[j], self.scatters[j] = pts[i], covs[i], scatters[i]
                 self.sightings[j] += 1
                 self.distinct[j] += distinct[i]
                 self.needed[j] = np.minimum(self.needed[j], needed[i])
@@ -147,7 +164,8 @@ class CandidateList(FeatureColumns):
             if drop.any():
                 self.remove(np.flatnonzero(drop))
         if len(pts) and fresh.any():
-            self._append(int(fresh.sum()), points=pts[fresh], covs=covs[fresh], sightings=1, distinct=distinct[fresh],
+            self._append(int(fresh.sum()), points=pts[fresh], covs=covs[fresh], scatters=scatters[fresh], sightings=1,
+                         distinct=distinct[fresh],
                          needed=needed[fresh], first_seen=step, last_seen=step, misses=0)
             over = len(self) - c.capacity
             if over > 0:  # the oldest sightings go first

@@ -327,6 +327,19 @@ class FeatureEKF:
         uv = np.outer(u, v)
         self.P += uv + uv.T
 
+    def moved(self, delta, P=None) -> "FeatureEKF":
+        """A copy of the filter with covariance ``P`` (N, N) (None: this one's), its estimate moved
+        by ``delta`` (N,) as an update's correction moves it: added, or with ``invariant`` on the
+        group, where the robot and the features correlated with its heading turn together about
+        the origin (their relative geometry kept exactly, not to first order), ``P`` re-expressed
+        at the moved estimate. The filter itself is not changed."""
+        other = FeatureEKF.__new__(FeatureEKF)
+        other.__dict__.update(self.__dict__)
+        other.x = self.x.copy()
+        other.P = np.array(self.P if P is None else P, dtype=float)
+        other._correct(np.asarray(delta, dtype=float))
+        return other
+
     def prepare_update(self, idx, z, R, predicted=None) -> "PreparedUpdate | None":
         """Everything ``update`` needs short of changing the state: the innovation covariance
         S = H P H^T + R factorised (S = L L^T), the whitened innovation v = L^-1 nu and

@@ -129,7 +129,7 @@ from .report import StepReport
 from .scan_association import ScanAssociation, associate_scan, features_in_view
 from .slip import SlipMonitor, bumped_covariance, contact_increment
 from .thin_watch import FOLLOWED_SEEN, ThinScanWatch
-from .heading_split import split_heading
+from .heading_split import MAX_DETECTION, split_heading
 from . import sensor_noise
 
 # The log likelihood of a heading-split hypothesis whose innovation covariance fails (finite, so
@@ -269,9 +269,13 @@ class FeatureSLAM:
         if self.lost:
             self._step_submap(z, attrs, *given)
             return self._try_relocate(z, attrs, R, known_ids)
-        if m and self.n_features and self._heading_too_uncertain() and not self._split_heading(z, attrs, R, known_ids):
-            # pairings at some heading, none dominant: neither an update nor a feature placed from there
-            return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool))
+        if m and self.n_features and self._heading_too_uncertain():
+            verdict = self._split_heading(z, attrs, R, known_ids)
+            if verdict is _HOLD:
+                # pairings at some heading, none dominant: neither an update nor a feature placed from there
+                return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool))
+            if verdict is _UNPAIRED:
+                return self._finish(z, attrs, R, _unpaired(self._associate(z, attrs, R, known_ids)), known_ids)
         if m == 0 and self.n_features and c.relocation.enabled and c.kidnap.evidence_threshold is not None:
             # An empty scan while features are followed is thin-scan evidence too.
             empty = ScanAssociation(np.zeros(0, dtype=np.intp), np.zeros(0, bool),
@@ -467,10 +471,11 @@ class FeatureSLAM:
         limit = self.config.gates.split_heading_sd
         return limit is not None and self.config.association != "known" and self.ekf.P[2, 2] > limit * limit
 
-    def _split_heading(self, z, attrs, R, known_ids) -> bool:
+    def _split_heading(self, z, attrs, R, known_ids):
         """Collapse the prior to the dominant pairing hypothesis of a heading split
-        (``heading_split``, ``GateConfig.split_heading_sd``). False (hold the scan) when the most
-        likely hypothesis pairs observations but does not dominate."""
+        (``heading_split``, ``GateConfig.split_heading_sd``) and return ``_COLLAPSED``;
+        ``_HOLD`` when the most likely hypothesis pairs observations but does not dominate;
+        ``_UNPAIRED`` when it pairs none."""
         c = self.config
         sensor = self.sensor
 
@@ -486,14 +491,23 @@ class FeatureSLAM:
                 return _IMPOSSIBLE  # an innovation covariance that is not positive definite
             return prepared.log_density
 
+        # Expected at a component: features seen three times or more (not a once-seen clutter
+        # feature) that its pose puts in view, found at the rate the kidnap detector learnt.
+        confirmed = self.table.memory.n_seen >= 3
+        p_hit = min(self.detector.rate, MAX_DETECTION)
+
+        def log_detection(component, assoc):
+            n_exp, n_hit = kidnap_evidence.counted(confirmed & features_in_view(component, sensor), assoc)
+            return n_hit * math.log(p_hit) + (n_exp - n_hit) * math.log(1.0 - p_hit)
+
         split = split_heading(self.ekf, 0.5 * c.gates.split_heading_sd, c.gates.split_dominance,
-                              -math.log(sensor.max_range * sensor.fov), associate, log_likelihood)
+                              -math.log(sensor.max_range * sensor.fov), associate, log_likelihood, log_detection)
         if split.dominant:
             self.ekf.x, self.ekf.P = split.x, split.P
-            return True
+            return _COLLAPSED
         # Pairings at the most likely heading, but other headings as likely, or a lone sighting
         # (which cannot tell the heading from the position along its arc): hold the scan.
-        return not (split.assoc >= 0).any()
+        return _HOLD if (split.assoc >= 0).any() else _UNPAIRED
 
     def _associate(self, z, attrs, R, known_ids) -> ScanAssociation:
         c = self.config
@@ -896,6 +910,23 @@ _NO_CONTACT = np.zeros((0, 2))
 # Time constant (scans) of the exponential running mean of the scan size; before that many
 # scans it is their cumulative mean.
 _SCAN_SIZE_MEMORY = 200
+
+
+# What a heading split (``FeatureSLAM._split_heading``) makes of a scan.
+_COLLAPSED, _HOLD, _UNPAIRED = "collapsed", "hold", "unpaired"
+
+
+def _unpaired(scan: ScanAssociation) -> ScanAssociation:
+    """``scan`` with its pairings undone, for a heading too uncertain for one linearisation
+    whose split found no pairing likelier than none: a pairing the association finds at the
+    prior mean then rests on a gate as wide as the heading SD (a lone sighting fits somewhere
+    along its arc), and its linearised update would collapse the heading on it. The observations
+    it had paired are kept as candidates (``between_gates``); those beyond every gate start
+    features as usual."""
+    paired = scan.assoc >= 0
+    between = paired if scan.between_gates is None else scan.between_gates | paired
+    return scan._replace(assoc=np.full(len(paired), -1, dtype=np.intp), prepared=None, between_gates=between,
+                         pair_d2=np.zeros(0), pair_noise_share=np.zeros(0))
 
 
 def _checked_contacts(contacts):

@@ -14,7 +14,16 @@ each component's heading SD is ``component_sd`` (linearisation holds there):
     weight w_k ~ N(theta_k; theta, P_tt + r).
 
 The scan is associated at every component; a component's likelihood is its pairings' joint
-Gaussian density times the clutter density ``rho`` for each unpaired observation. When the most
+Gaussian density times the clutter density ``rho`` for each unpaired observation, times, for
+each mapped feature the component's pose expects in view, the detection probability ``p_D`` if
+paired and ``1 - p_D`` if not (the negative information of a track score, Reid, "An algorithm
+for tracking multiple targets", IEEE TAC 24(6), 1979): a heading at which two observations fit
+two look-alike features but the features that heading puts in view are all missed is no
+likelier than the others. A component is the prior moved by ``K (theta_k - theta)`` the way an
+update's correction moves it (``FeatureEKF.moved``): with the invariant filter the robot and
+the features placed since the heading became uncertain turn together on their arcs, so that
+those features, which say nothing of the heading, fit every component alike (added linearly,
+they would fit only the components near the mean and narrow the heading on no evidence). When the most
 likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at least
 ``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of that
 hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
@@ -30,12 +39,14 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from slam_gym.angles import wrap_angle
 
 from .ekf import FeatureEKF
 
 # Components reach this many prior SD either side of the mean (at most half a turn).
 SPAN_SD = 3.0
+# The detection probability a component's expected features are scored with is at most this:
+# the filter knows no walls, so a feature in view may be hidden, and a miss costs at most log 5.
+MAX_DETECTION = 0.8
 # A hypothesis collapses the prior only if it pairs at least this many observations: one sighting
 # leaves the heading tied to the position along an arc, and one clutter detection falls into some
 # component's gate.
@@ -76,7 +87,8 @@ class HeadingSplit(NamedTuple):
 
 def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_clutter_density: float,
                   associate: Callable[[FeatureEKF], np.ndarray],
-                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float]) -> HeadingSplit:
+                  log_likelihood: Callable[[FeatureEKF, np.ndarray], float],
+                  log_detection: Callable[[FeatureEKF, np.ndarray], float] | None = None) -> HeadingSplit:
     """The heading split of ``ekf``'s prior scored on a scan (module docstring): the most likely
     hypothesis, dominant when it pairs at least ``MIN_PAIRED`` observations and holds at least
     ``dominance`` of the posterior weight.
@@ -84,19 +96,19 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
     ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
     ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
     Gaussian density of its pairings (asked only of a pairing with some). Each unpaired
-    observation adds ``log_clutter_density`` (per unit of the observation space). ``ekf`` is not
-    changed."""
+    observation adds ``log_clutter_density`` (per unit of the observation space).
+    ``log_detection(component, assoc)``, if given, adds the log probability of which expected
+    features the pairing found and missed. ``ekf`` is not changed."""
     offsets, log_w, gain, Pc = heading_components(ekf, component_sd)
-    comp = FeatureEKF.__new__(FeatureEKF)
-    comp.__dict__.update(ekf.__dict__)
-    comp.P = Pc
     hypotheses, scores = [], np.empty(len(offsets))
     for k, d in enumerate(offsets):
-        comp.x = ekf.x + gain * d
+        comp = ekf.moved(gain * d, Pc)
         assoc = associate(comp)
         paired = assoc >= 0
         scores[k] = log_w[k] + (log_likelihood(comp, assoc) if paired.any() else 0.0) \
             + int((~paired).sum()) * log_clutter_density
+        if log_detection is not None:
+            scores[k] += log_detection(comp, assoc)
         hypotheses.append(tuple(assoc.tolist()))
     post = np.exp(scores - scores.max())
     post /= post.sum()
@@ -108,6 +120,5 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
     w = post[mine] / post[mine].sum()
     mean_d = float(w @ offsets[mine])
     var_d = float(w @ (offsets[mine] - mean_d) ** 2)
-    x = ekf.x + gain * mean_d
-    x[2] = wrap_angle(float(x[2]))
-    return HeadingSplit(assoc, x, Pc + var_d * np.outer(gain, gain))
+    collapsed = ekf.moved(gain * mean_d, Pc + var_d * np.outer(gain, gain))
+    return HeadingSplit(assoc, collapsed.x, collapsed.P)

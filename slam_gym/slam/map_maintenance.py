@@ -60,12 +60,12 @@ def sight_candidates(cands: CandidateList, config: CandidateConfig, ekf: Feature
         telling |= new
         needed[new] = new_sightings
     if np.count_nonzero(kept):
-        pts, covs = placed_points(pose, pose_cov, z[kept], sensor_noise.rows(R, kept))
+        pts, covs, scatters = placed_points(pose, pose_cov, z[kept], sensor_noise.rows(R, kept), scatter=True)
     else:
-        pts, covs = np.zeros((0, 2)), np.zeros((0, 2, 2))
+        pts, covs, scatters = np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 2, 2))
     in_view = points_in_view(pose, cands.points, sensor)
     out = np.zeros(len(z), bool) if delayed else new.copy()
-    out[kept.nonzero()[0][cands.observe(pts, covs, telling[kept], needed[kept], step, gate, in_view)]] = True
+    out[kept.nonzero()[0][cands.observe(pts, covs, telling[kept], needed[kept], step, gate, in_view, scatters)]] = True
     return out
 
 
