@@ -111,6 +111,31 @@ def test_a_candidate_seen_once_is_dropped_as_clutter_after_its_misses():
     assert rep.n_features == 2 and slam.candidates.n_dropped == 1 and slam.candidates.n_promoted == 0
 
 
+def test_a_candidate_is_re_sighted_by_the_nearest_observation_under_the_sensor_noise():
+    """A landmark 3 m ahead became a candidate under a heading SD of 0.06 rad; the next scan
+    holds it 1.7 cm further along the line of sight and a clutter detection 9 cm across it.
+    With the pose's share in the covariances (0.18 m across) the detection across is the nearer
+    one; the pose error moves both observations of the scan alike, though, and the candidate's
+    placement shares it, so the sensor's share ranks them: the landmark's observation re-sights
+    the candidate and starts the feature, the detection starts a candidate of its own."""
+    pose, pose_cov = np.array([0.0, 0.0, 0.0]), np.diag([1e-4, 1e-4, 0.06**2])
+    R = np.diag([0.02**2, 0.005**2])
+    c = CandidateList(CandidateConfig(sightings=2))
+    two = np.array([2, 2])
+    pts, covs, scatters = placed_points(pose, pose_cov, np.array([[3.0, 0.0]]), R, scatter=True)
+    c.observe(pts, covs, np.array([True]), two[:1], 0, 9.21, np.zeros(0, bool), scatters)
+    z = np.array([[3.0 + 0.017, 0.0], [3.0, 0.09 / 3.0]])  # the landmark, the clutter detection
+    pts, covs, scatters = placed_points(pose, pose_cov, z, R, scatter=True)
+    promote = c.observe(pts, covs, np.array([True, True]), two, 1, 9.21, np.ones(1, bool), scatters)
+    assert promote.tolist() == [True, False]
+    assert len(c) == 1 and np.allclose(c.points[0], pts[1])
+    # Ranked by the full covariances the detection across would have taken the candidate.
+    c = CandidateList(CandidateConfig(sightings=2))
+    first = placed_points(pose, pose_cov, np.array([[3.0, 0.0]]), R)
+    c.observe(*first, np.array([True]), two[:1], 0, 9.21, np.zeros(0, bool))
+    assert c.observe(pts, covs, np.array([True, True]), two, 1, 9.21, np.ones(1, bool)).tolist() == [False, True]
+
+
 def test_candidate_list_unit_rules():
     c = CandidateList(CandidateConfig(sightings=2, persistent_sightings=4, max_age=5, max_misses=2))
     cov = np.diag([0.01**2, 0.01**2])[None]

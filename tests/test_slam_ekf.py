@@ -293,6 +293,28 @@ def test_invariant_correction_is_the_additive_one_to_first_order_and_rotates_rig
     assert np.array_equal(inv.P, inv.P.T)
 
 
+@pytest.mark.parametrize("invariant", [True, False])
+def test_moved_is_the_correction_on_a_copy(invariant):
+    """``moved`` gives the state and covariance ``_correct`` leaves on a copy, and leaves the
+    filter as it was; along the heading's gain, the invariant move keeps the observation of a
+    feature placed from the pose (the robot and the feature turn together), the additive one
+    shifts it by the linearisation error."""
+    ekf = FeatureEKF(np.array([1.0, 2.0, 0.3]), pose_cov0=np.diag([1e-4, 1e-4, 0.6**2]), invariant=invariant)
+    ekf.add_features(np.array([[2.3, 0.3]]), np.diag([1e-4, 1e-4]))
+    x0, P0 = ekf.x.copy(), ekf.P.copy()
+    delta = ekf.P[:, 2] / ekf.P[2, 2] * 1.2  # a heading 1.2 rad on, with what it correlates
+    reference = FeatureEKF(ekf.x[:3], invariant=invariant)
+    reference.x, reference.P = ekf.x.copy(), ekf.P.copy()
+    reference._correct(delta)
+    other = ekf.moved(delta)
+    np.testing.assert_array_equal(other.x, reference.x)
+    np.testing.assert_array_equal(other.P, reference.P)
+    np.testing.assert_array_equal(ekf.x, x0)
+    np.testing.assert_array_equal(ekf.P, P0)
+    shift = np.abs(other.predict_observations()[0] - ekf.predict_observations()[0]).max()
+    assert shift < 1e-9 if invariant else shift > 0.3
+
+
 def test_invariant_and_first_estimates_exclude_each_other():
     with pytest.raises(ValueError, match="invariant"):
         FeatureEKF([0.0, 0.0, 0.0], invariant=True, first_estimates=True)

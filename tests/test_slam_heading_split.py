@@ -143,8 +143,9 @@ def test_a_split_prior_re_finds_the_map_after_a_blind_turn_a_radian_off():
 
 def test_a_lone_sighting_under_a_lost_heading_is_held_back():
     """One sighting cannot tell the heading from the position along its arc, nor make a
-    hypothesis dominant: past the limit the scan is held (the filter dead-reckons), where the
-    ordinary association would pair it."""
+    hypothesis dominant: past the limit the scan is held, or left unpaired where no heading
+    pairs it likelier than none; either way the filter dead-reckons, where the ordinary
+    association would pair it."""
     plain_paired = 0
     for seed in range(4):
         split = _blind_turn_error(seed, 0.25, one_a_scan=True, missed=0.3, turn_var=0.02)[3]
@@ -160,3 +161,74 @@ def test_a_lone_sighting_under_a_lost_heading_is_held_back():
 def test_split_settings_are_validated(field, bad):
     with pytest.raises(ValueError, match=f"gates.{field}"):
         GateConfig(**{field: bad})
+
+
+def _turned(points, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return points @ np.array([[c, s], [-s, c]])
+
+
+def test_a_look_alike_heading_whose_features_in_view_are_missed_does_not_collapse_the_split():
+    """Seven features mapped from a start known well, seen five times; the robot turns blind in
+    place, its odometry 0.3 rad short with a heading SD of 0.6. It now faces two unmapped
+    landmarks laid out as two mapped ones are (within 5 cm), one radian away: a heading 0.7 rad
+    off the estimate (1.2 SD) pairs both. That heading also puts the five other mapped features
+    in view, and none is seen, so the split scores it down by the missed detections and does
+    not collapse on it: nothing pairs and the heading SD stays wide."""
+    here = np.array([[2.0, 0.35], [2.3, -0.25], [1.2, 0.3], [1.5, -0.35], [1.8, 0.05], [2.5, 0.3], [1.4, -0.1]])
+    mapped = _turned(here, 1.0)  # the world points seen from heading 1.0 where ``here`` is seen from 0
+    new = here[:2] + np.array([[0.0, 0.0], [0.0, 0.05]])  # unmapped, laid out as the first two within 5 cm
+    config = FeatureSLAMConfig(sensor=SensorModel(fov=FOV, max_range=3.0, clutter_rate=0.0), association="jcbb")
+    slam = FeatureSLAM(config, np.random.default_rng(0))
+    slam.reset(np.array([0.0, 0.0, 1.0]))
+    still = (np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]))
+    for _ in range(5):
+        rep = slam.step(*still, range_bearing(np.array([0.0, 0.0, 1.0]), mapped), None, R)
+    assert rep.n_features == 7
+    for _ in range(8):  # turn by -1.0 in place, read as -0.7
+        rep = slam.step(np.array([0.0, 0.0, -0.7 / 8]), np.diag([1e-8, 1e-8, 0.045]), np.zeros((0, 2)), None, R)
+    assert math.sqrt(rep.pose_cov[2, 2]) > 0.55
+    for _ in range(3):
+        rep = slam.step(*still, range_bearing(np.zeros(3), new), None, R)
+        assert (rep.associations < 0).all()
+    assert math.sqrt(rep.pose_cov[2, 2]) > 0.5
+    assert abs(wrap_angle(rep.pose[2] - 0.3)) < 0.05
+
+
+def test_a_sighting_no_split_component_explains_is_not_paired_at_the_wide_prior():
+    """Four features mapped from a start known well; the robot turns a radian in place, blind,
+    its heading SD grown to 0.6, and sees one unmapped landmark at the range of one of them. At
+    the prior mean the landmark lies a radian (1.7 SD) from that feature's predicted bearing, inside
+    the ordinary gate; the split's one heading that pairs them also puts the other three features
+    in view, all missed, so its likeliest hypothesis pairs nothing. The sighting is then paired
+    with nothing (an update there would turn the heading a radian the wrong way) and kept as a
+    candidate."""
+    features = np.array([[r * math.cos(b), r * math.sin(b)] for r, b in [(2.0, 0.0), (1.6, 0.15), (2.4, -0.15), (1.8, 0.3)]])
+    config = FeatureSLAMConfig(sensor=SensorModel(fov=FOV, max_range=3.0, clutter_rate=0.0), association="jcbb")
+    slam = FeatureSLAM(config, np.random.default_rng(0))
+    slam.reset(np.zeros(3))
+    still = (np.zeros(3), np.diag([1e-8, 1e-8, 1e-8]))
+    for _ in range(5):
+        rep = slam.step(*still, range_bearing(np.zeros(3), features), None, R)
+    for _ in range(8):  # a radian in place, read right, with a heading SD of 0.6
+        rep = slam.step(np.array([0.0, 0.0, 1.0 / 8]), np.diag([1e-8, 1e-8, 0.045]), np.zeros((0, 2)), None, R)
+    assert math.sqrt(rep.pose_cov[2, 2]) > 0.55
+    landmark = np.array([[2.0 * math.cos(1.0), 2.0 * math.sin(1.0)]])
+    rep = slam.step(*still, range_bearing(np.array([0.0, 0.0, 1.0]), landmark), None, R)
+    assert (rep.associations < 0).all() and rep.n_candidates == 1
+    assert math.sqrt(rep.pose_cov[2, 2]) > 0.55 and abs(wrap_angle(rep.pose[2] - 1.0)) < 0.01
+
+
+def test_an_undone_pairing_leaves_a_candidate_and_a_scan_that_counts_no_misses():
+    """What a scan whose split paired nothing hands on (``feature_slam._unpaired``): no
+    pairing, the observations it had paired kept for candidates, and ``refused``, so that the
+    features it may have seen count no miss (a tentative one would be dropped as clutter) and
+    give the kidnap detector no evidence."""
+    from slam_gym.slam.feature_slam import _unpaired
+    from slam_gym.slam.scan_association import ScanAssociation
+    scan = ScanAssociation(np.array([2, -1]), np.array([False, True]), None, None, np.array([False, False]),
+                           np.zeros((2, 3), bool), np.array([1.5]), np.array([0.4]))
+    out = _unpaired(scan)
+    assert out.assoc.tolist() == [-1, -1] and out.refused and out.prepared is None
+    assert out.between_gates.tolist() == [True, False] and out.may_be_new.tolist() == [False, True]
+    assert len(out.pair_d2) == 0 and len(out.pair_noise_share) == 0

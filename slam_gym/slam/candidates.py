@@ -5,7 +5,8 @@ An observation outside every individual gate of the map, but inside the new-feat
 mapped feature (``GateConfig.new_feature_confidence``), is ambiguous: pairing it would break the
 gate, starting a feature from it may duplicate the neighbour. Instead of dropping it, the filter
 keeps it as a *candidate*: a world point with the covariance of the pose and the observation
-that placed it. Later scans decide (``CandidateConfig``), in the manner of delayed feature
+that placed it. So is an observation the association paired under a heading too uncertain for
+its pairing to be trusted (``FeatureSLAM``'s heading split). Later scans decide (``CandidateConfig``), in the manner of delayed feature
 initialisation (a landmark enters the map once several observations agree on it; Bailey,
 "Constrained initialisation for bearing-only SLAM", ICRA 2003; Sola et al., "Undelayed
 initialization in bearing only SLAM", IROS 2005, discuss both schools):
@@ -81,9 +82,10 @@ def gated_pairs(a, a_cov, b, b_cov, gate: float, rank=None):
 
 class CandidateList(FeatureColumns):
     """The candidates: world position ``points`` (n, 2) and covariance ``covs`` (n, 2, 2) of the
-    latest sighting, ``scatters`` (the sensor's share of that covariance), ``sightings`` (scans that saw it), ``distinct`` (those of them in which it
-    could not be the mapped feature it falls beside), ``needed`` (telling sightings that make it a
-    feature), ``first_seen`` and ``last_seen`` (steps) and ``misses``.
+    latest sighting, ``scatters`` (the sensor's share of that covariance), ``sightings`` (scans
+    that saw it), ``distinct`` (those of them in which it could not be the mapped feature it falls
+    beside), ``needed`` (telling sightings that make it a feature), ``first_seen`` and
+    ``last_seen`` (steps) and ``misses``.
 
     The position is the latest sighting's, not an average of them: sightings from one drifting
     pose estimate are correlated, and an average would be overconfident."""
@@ -137,9 +139,10 @@ class CandidateList(FeatureColumns):
         if len(pts):
             distinct = np.asarray(distinct, bool)
             needed = np.asarray(needed, np.int64)
+            rank = None if scatters is None else (scatters, self.scatters)
             if scatters is None:
                 scatters = covs
-            i, j = gated_pairs(pts, covs, self.points, self.covs, gate, rank=(scatters, self.scatters))
+            i, j = gated_pairs(pts, covs, self.points, self.covs, gate, rank=rank)
             if len(j):
                 self.points[j], self.covs[j], self.scatters[j] = pts[i], covs[i], scatters[i]
                 self.sightings[j] += 1

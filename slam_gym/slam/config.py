@@ -108,7 +108,8 @@ class GateConfig:
         but does not dominate neither updates nor maps (a lone sighting cannot tell the heading
         from the position along its arc, so a sensor that never sees two mapped features in one
         scan dead-reckons while its heading SD is past this), and one whose most likely
-        hypothesis pairs nothing is associated as usual. Not with ``association="known"`` (ids need no
+        hypothesis pairs nothing maps what it sees but pairs nothing (its observations that the
+        ordinary association would pair become candidates). Not with ``association="known"`` (ids need no
         search). From 0.05 (a scan costs one association per component, up to
         2 pi / ``split_heading_sd`` of them) to pi; None: never.
     split_dominance : that share, in (0.5, 1).

@@ -332,11 +332,14 @@ class FeatureEKF:
         by ``delta`` (N,) as an update's correction moves it: added, or with ``invariant`` on the
         group, where the robot and the features correlated with its heading turn together about
         the origin (their relative geometry kept exactly, not to first order), ``P`` re-expressed
-        at the moved estimate. The filter itself is not changed."""
-        other = FeatureEKF.__new__(FeatureEKF)
+        at the moved estimate in a new array. Without ``invariant`` the copy holds ``P`` itself
+        (for reading: the heading split builds one such copy per component). The filter itself is
+        not changed."""
+        other = type(self).__new__(type(self))
         other.__dict__.update(self.__dict__)
         other.x = self.x.copy()
-        other.P = np.array(self.P if P is None else P, dtype=float)
+        P = self.P if P is None else P
+        other.P = np.array(P, dtype=float) if self.invariant else P
         other._correct(np.asarray(delta, dtype=float))
         return other
 

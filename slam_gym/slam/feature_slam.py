@@ -39,7 +39,9 @@ Choices the papers leave open, written down here:
   more pairings collapses the prior to its own heading range for the ordinary association
   and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
   lone sighting never does) is held back (no update, no new features), and one whose most
-  likely hypothesis pairs nothing goes on as usual (it maps what it sees). A single linearised
+  likely hypothesis pairs nothing maps what it sees but pairs nothing (a pairing the ordinary
+  association finds at the mean rests on a gate as wide as the heading SD; its observations
+  become candidates). A single linearised
   update there turns a curved posterior into a wrong position with a collapsed covariance.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
@@ -269,13 +271,12 @@ class FeatureSLAM:
         if self.lost:
             self._step_submap(z, attrs, *given)
             return self._try_relocate(z, attrs, R, known_ids)
+        verdict = None
         if m and self.n_features and self._heading_too_uncertain():
             verdict = self._split_heading(z, attrs, R, known_ids)
-            if verdict is _HOLD:
+            if verdict == _HOLD:
                 # pairings at some heading, none dominant: neither an update nor a feature placed from there
                 return self._report(np.full(m, -1, dtype=np.intp), np.zeros(m, bool))
-            if verdict is _UNPAIRED:
-                return self._finish(z, attrs, R, _unpaired(self._associate(z, attrs, R, known_ids)), known_ids)
         if m == 0 and self.n_features and c.relocation.enabled and c.kidnap.evidence_threshold is not None:
             # An empty scan while features are followed is thin-scan evidence too.
             empty = ScanAssociation(np.zeros(0, dtype=np.intp), np.zeros(0, bool),
@@ -292,6 +293,8 @@ class FeatureSLAM:
                                 known_ids)
 
         scan = self._associate(z, attrs, R, known_ids)
+        if verdict == _UNPAIRED:
+            scan = _unpaired(scan)
         suspicious, n_exp = False, 0
         # A scan whose pairings were refused as chance fits says nothing of which features it saw.
         if c.relocation.enabled and not scan.refused:
@@ -921,12 +924,13 @@ def _unpaired(scan: ScanAssociation) -> ScanAssociation:
     whose split found no pairing likelier than none: a pairing the association finds at the
     prior mean then rests on a gate as wide as the heading SD (a lone sighting fits somewhere
     along its arc), and its linearised update would collapse the heading on it. The observations
-    it had paired are kept as candidates (``between_gates``); those beyond every gate start
-    features as usual."""
+    it had paired become candidates (``between_gates``, with ``CandidateConfig`` enabled; else
+    they are dropped); those beyond every gate start features as usual. The scan is marked
+    ``refused``: it says nothing of which features it saw (no misses, no kidnap evidence)."""
     paired = scan.assoc >= 0
-    between = paired if scan.between_gates is None else scan.between_gates | paired
+    between = None if scan.between_gates is None else scan.between_gates | paired
     return scan._replace(assoc=np.full(len(paired), -1, dtype=np.intp), prepared=None, between_gates=between,
-                         pair_d2=np.zeros(0), pair_noise_share=np.zeros(0))
+                         pair_d2=np.zeros(0), pair_noise_share=np.zeros(0), refused=True)
 
 
 def _checked_contacts(contacts):

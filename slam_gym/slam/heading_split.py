@@ -29,7 +29,7 @@ likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds a
 hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
 association and update then run with a heading SD near ``component_sd``. What becomes of a
 scan no hypothesis dominates is the caller's choice (``FeatureSLAM`` holds it back if the most
-likely hypothesis pairs anything).
+likely hypothesis pairs anything, and pairs none of it if that hypothesis pairs nothing).
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ import math
 from typing import Callable, NamedTuple
 
 import numpy as np
-
 
 from .ekf import FeatureEKF
 

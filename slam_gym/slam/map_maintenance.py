@@ -20,7 +20,8 @@ from . import sensor_noise
 
 def ambiguous_observations(scan: ScanAssociation, n_features: int):
     """(ambiguous, distinct), each (m,) bool, or (None, None) when the association made no such
-    test: the unpaired observations between the gates (``ScanAssociation.between_gates``), and
+    test: the unpaired observations between the gates (``ScanAssociation.between_gates``, which
+    also holds those whose pairing was undone under a heading too uncertain to trust it), and
     those of them that cannot be the mapped feature they fall beside, since every such neighbour
     paired another observation (one observation per landmark and scan)."""
     if scan.between_gates is None:
