@@ -6,8 +6,9 @@ mapped feature (``GateConfig.new_feature_confidence``), is ambiguous: pairing it
 gate, starting a feature from it may duplicate the neighbour. Instead of dropping it, the filter
 keeps it as a *candidate*: a world point with the covariance of the pose and the observation
 that placed it. So is an observation the association paired under a heading too uncertain for
-its pairing to be trusted (``FeatureSLAM``'s heading split). Later scans decide (``CandidateConfig``), in the manner of delayed feature
-initialisation (a landmark enters the map once several observations agree on it; Bailey,
+its pairing to be trusted (``FeatureSLAM``'s heading split). Later scans decide
+(``CandidateConfig``), in the manner of delayed feature initialisation (a landmark enters the
+map once several observations agree on it; Bailey,
 "Constrained initialisation for bearing-only SLAM", ICRA 2003; Sola et al., "Undelayed
 initialization in bearing only SLAM", IROS 2005, discuss both schools):
 

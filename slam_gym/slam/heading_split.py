@@ -23,10 +23,11 @@ likelier than the others. A component is the prior moved by ``K (theta_k - theta
 update's correction moves it (``FeatureEKF.moved``): with the invariant filter the robot and
 the features placed since the heading became uncertain turn together on their arcs, so that
 those features, which say nothing of the heading, fit every component alike (added linearly,
-they would fit only the components near the mean and narrow the heading on no evidence). When the most
-likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at least
-``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of that
-hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
+they would fit only the components near the mean and narrow the heading on no evidence).
+
+When the most likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at
+least ``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of
+that hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
 association and update then run with a heading SD near ``component_sd``. What becomes of a
 scan no hypothesis dominates is the caller's choice (``FeatureSLAM`` holds it back if the most
 likely hypothesis pairs anything, and pairs none of it if that hypothesis pairs nothing).
