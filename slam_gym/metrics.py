@@ -1,4 +1,5 @@
-"""How good a SLAM estimate is against ground truth: pose error, pose NEES, map RMS error.
+"""How good a SLAM estimate is against ground truth: pose error, pose NEES (cartesian and of the
+invariant error), map RMS error.
 
 Pure math on arrays; the environment reports these in ``info`` every step.
 """
@@ -10,6 +11,7 @@ import math
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
+from slam_gym import se2
 from slam_gym.angles import wrap_angle
 
 
@@ -28,6 +30,24 @@ def nees(error: np.ndarray, covariance: np.ndarray) -> float:
     _, _, x, singular = _dgesv(covariance, error)
     value = 0.0 if singular else float(error @ x)
     return value if math.isfinite(value) else 0.0
+
+
+def invariant_nees(estimate, truth, covariance) -> float:
+    """The pose NEES of the right-invariant error (Barrau and Bonnabel 2015, the error the
+    default ``FeatureEKF`` keeps Gaussian): ``xi = Log(X_est X_true^-1)``, the rotation and
+    translation that carry the true pose to the estimate, in exponential coordinates, against the
+    covariance expressed in them, ``T^-1 P T^-T`` with ``T^-1 = [[1, 0, y], [0, 1, -x], [0, 0, 1]]``
+    at the estimate (``delta_q = xi_q + xi_theta J q``, ``FeatureEKF``).
+
+    Under a large heading error the cartesian ``nees`` of a consistent filter blows up: the map
+    and the robot turned together about a point sit on an arc, whose radial offset
+    (1 - cos dtheta) x distance the cartesian covariance, thin across its long axis, does not
+    hold (the "banana" distribution, Long et al., RSS 2012). In exponential coordinates that turn
+    is linear in dtheta, so this NEES stays chi-square with 3 degrees of freedom. For small
+    errors the two agree. 0.0 where ``nees`` gives 0.0."""
+    xi = se2.log(se2.compose(np.asarray(estimate, float), se2.inverse(np.asarray(truth, float))))
+    T_inv = np.array([[1.0, 0.0, estimate[1]], [0.0, 1.0, -estimate[0]], [0.0, 0.0, 1.0]])
+    return nees(xi, T_inv @ np.asarray(covariance, float) @ T_inv.T)
 
 
 def n_duplicates(true_ids) -> int:

@@ -376,7 +376,9 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     ``n_duplicate_features``, ``wrong_pairings_percent`` (pairings with a feature created from
     another true feature more than ``ground_truth.COINCIDENT_DISTANCE`` away, or from clutter, when
     the trace holds the true features; else from another id), ``pose_error_mean`` / ``_max`` /
-    ``_final`` (m) and ``nees_median`` / ``nees_p90`` (pose NEES)."""
+    ``_final`` (m), ``nees_median`` / ``nees_p90`` (pose NEES) and ``invariant_nees_median`` /
+    ``_p90`` (the NEES of the invariant error, ``metrics.invariant_nees``: what stays chi-square
+    under a large heading error)."""
     from slam_gym.slam import FeatureSLAM, FeatureSLAMConfig
 
     if config is None:
@@ -390,7 +392,7 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     slam = FeatureSLAM(config, rng)
     slam.reset(trace.start_pose)
     truth = FeatureTruth(trace.true_features) if trace.has_truth else None
-    poses, covariances, nees, errors, lost, relocalized = [], [], [], [], [], []
+    poses, covariances, nees, nees_invariant, errors, lost, relocalized = [], [], [], [], [], [], []
     paired_handles, paired_wrong, created = [], [], np.zeros(len(trace.steps), np.intp)
     lost_steps = losses = relocations = 0
     was_lost = False
@@ -417,6 +419,7 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
             err = metrics.pose_error(report.pose, s.true_pose)
             errors.append(math.hypot(err[0], err[1]))
             nees.append(metrics.nees(err, report.pose_cov))
+            nees_invariant.append(metrics.invariant_nees(report.pose, s.true_pose, report.pose_cov))
     elapsed = time.perf_counter() - start
     summary = {"steps": len(trace.steps), "n_features": int(report.feature_confirmed.sum()) if trace.steps else 0,
                "lost_steps": int(lost_steps), "losses": int(losses), "relocations": int(relocations),
@@ -430,6 +433,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         summary.update(pose_error_mean=float(np.mean(errors)), pose_error_max=float(np.max(errors)),
                        pose_error_final=float(errors[-1]), nees_median=float(np.median(nees)),
                        nees_p90=float(np.percentile(nees, 90)),
+                       invariant_nees_median=float(np.median(nees_invariant)),
+                       invariant_nees_p90=float(np.percentile(nees_invariant, 90)),
                        wrong_pairings_percent=100.0 * sum(int(np.count_nonzero(w)) for w in paired_wrong)
                        / max(sum(len(h) for h in paired_handles), 1))
         if trace.true_features is not None:
