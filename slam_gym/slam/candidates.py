@@ -51,8 +51,8 @@ def placed_points(pose, pose_cov, z, R, scatter: bool = False):
     return (pts, cov, sensor) if scatter else (pts, cov)
 
 
-def _pair_d2(d, a_cov, b_cov):
-    S = a_cov[:, None] + b_cov[None, :]
+def _pair_d2(d, S):
+    """Mahalanobis distances of differences ``d`` (..., 2) under covariances ``S`` (..., 2, 2)."""
     det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
     return mahalanobis_2d(d[..., 0], d[..., 1], S[..., 0, 0], S[..., 0, 1], S[..., 1, 1], np.maximum(det, 1e-300))
 
@@ -65,11 +65,11 @@ def gated_pairs(a, a_cov, b, b_cov, gate: float, rank=None):
     if len(a) == 0 or len(b) == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     d = a[:, None, :] - b[None, :, :]
-    d2 = _pair_d2(d, a_cov, b_cov)
+    d2 = _pair_d2(d, a_cov[:, None] + b_cov[None, :])
     ii, jj = np.nonzero(d2 <= gate)
-    if rank is not None and len(ii):
-        d2 = _pair_d2(d, *rank)
-    order = np.argsort(d2[ii, jj], kind="stable")
+    # ranked only among the gated pairs
+    near = d2[ii, jj] if rank is None else _pair_d2(d[ii, jj], rank[0][ii] + rank[1][jj])
+    order = np.argsort(near, kind="stable")
     used_a, used_b = set(), set()
     out_a, out_b = [], []
     for i, j in zip(ii[order], jj[order]):
