@@ -12,7 +12,9 @@ scan x driver {plan, random, wall_pusher} x association, on the office and on ra
 ``--seeds`` episodes of ``--steps`` steps each (``feature_distinctiveness="normal"``). Per cell,
 the median over seeds of: final map error (m), duplicates (share of mapped features whose true
 feature was already mapped, %), wrong pairings (% of pairings), median and 90th-percentile pose
-NEES; and the sums over seeds of losses of track and relocations (none is right: nothing kidnaps
+NEES, the same of the invariant NEES (``metrics.invariant_nees``: the NEES of the error the
+right-invariant filter's Gaussian describes, which stays chi-square under a large heading error;
+shown, judged by no target); and the sums over seeds of losses of track and relocations (none is right: nothing kidnaps
 these episodes). Then the targets of issue 12: JCBB map error at most 1.5x the known-association
 one; duplicates under 10% and wrong pairings under 2% (jcbb and nn); no relocation; mismatch map
 error at most 2x the matched one; kidnaps at fov 68 detected within 30 steps, and the loss ending
@@ -152,6 +154,8 @@ def _metrics(result) -> dict:
             "duplicates_percent": 100.0 * s.get("n_duplicate_features", 0) / mapped,
             "wrong_percent": s.get("wrong_pairings_percent", float("nan")),
             "nees_median": s.get("nees_median", float("nan")), "nees_p90": s.get("nees_p90", float("nan")),
+            "invariant_nees_median": s.get("invariant_nees_median", float("nan")),
+            "invariant_nees_p90": s.get("invariant_nees_p90", float("nan")),
             "losses": s["losses"], "relocations": s["relocations"], "pose_error_max": s.get("pose_error_max")}
 
 
@@ -285,7 +289,8 @@ def summarise(rows: list[dict]) -> tuple[list[dict], list[str]]:
     table = []
     for key, rs in sorted(groups.items(), key=lambda kv: tuple(str(v) for v in kv[0])):
         entry = dict(zip(keyf, key))
-        for m in ("map_error", "duplicates_percent", "wrong_percent", "nees_median", "nees_p90"):
+        for m in ("map_error", "duplicates_percent", "wrong_percent", "nees_median", "nees_p90",
+                  "invariant_nees_median", "invariant_nees_p90"):
             entry[m] = _median(rs, m)
         entry["losses"] = int(sum(r["losses"] for r in rs))
         entry["relocations"] = int(sum(r["relocations"] for r in rs))
@@ -343,13 +348,14 @@ def wall_contact_failures(rows: list[dict]) -> list[str]:
 
 def print_table(table: list[dict]) -> None:
     head = ("layout", "fov", "noise", "clutter", "driver", "assoc", "x noise", "map err", "dup %", "wrong %",
-            "NEES med", "NEES p90", "losses", "relocs")
+            "NEES med", "NEES p90", "inv NEES med", "inv NEES p90", "losses", "relocs")
     print("| " + " | ".join(head) + " |")
     print("|" + " --- |" * len(head))
     for e in table:
         print(f"| {e['layout']} | {e['fov']} | {e['noise']} | {e['clutter']} | {e['driver']} | {e['association']} | "
               f"{e['factor']:g} | {e['map_error']:.3f} | {e['duplicates_percent']:.1f} | {e['wrong_percent']:.2f} | "
-              f"{e['nees_median']:.2f} | {e['nees_p90']:.1f} | {e['losses']} | {e['relocations']} |")
+              f"{e['nees_median']:.2f} | {e['nees_p90']:.1f} | {e.get('invariant_nees_median', float('nan')):.2f} | "
+              f"{e.get('invariant_nees_p90', float('nan')):.1f} | {e['losses']} | {e['relocations']} |")
 
 
 def print_variants(table: list[dict], kidnap_rows: list[dict]) -> None:

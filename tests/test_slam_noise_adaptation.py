@@ -59,17 +59,17 @@ def test_an_underestimated_noise_is_learnt(true_scale):
 def test_pairings_dominated_by_pose_or_map_uncertainty_do_not_count():
     noise = SensorNoiseScale(NoiseAdaptationConfig(), 0.99)
     for _ in range(100):
-        noise.observe(np.full(5, 8.0), np.full(5, 0.1))  # distances far too large, but not the sensor's doing
+        noise.observe(np.full(5, 8.0), np.full(5, 0.05))  # distances far too large, but not the sensor's doing
     assert noise.scale == 1.0
     off = SensorNoiseScale(NoiseAdaptationConfig(window=None), 0.99)
     off.observe(np.full(500, 8.0), np.ones(500))
     assert off.scale == 1.0
 
 
-def _run(world_seed, told_sd, window):
-    world = SynthWorld(np.random.default_rng(world_seed), clutter_rate=0.0)
+def _run(world_seed, told_sd, window, noise=None, **world_settings):
+    world = SynthWorld(np.random.default_rng(world_seed), clutter_rate=0.0, **world_settings)
     given = world.R * told_sd**2
-    slam = FeatureSLAM(FeatureSLAMConfig(sensor=world.sensor_model(), noise={"window": window}),
+    slam = FeatureSLAM(FeatureSLAMConfig(sensor=world.sensor_model(), noise={"window": window, **(noise or {})}),
                        np.random.default_rng(1))
     truth = FeatureTruth()
     pose = world.start_pose()
@@ -92,6 +92,20 @@ def test_a_filter_told_half_the_sensor_noise_learns_it_and_maps_fewer_duplicates
     _, _, dups_fixed, mapped_fixed = _run(0, 0.5, None)
     assert 2.5 <= slam.noise.scale <= 6.0
     assert dups_fixed >= 10 and dups <= dups_fixed / 3, (dups, mapped, dups_fixed, mapped_fixed)
+
+
+def test_the_scale_is_learnt_where_the_underestimate_makes_the_pose_dominate_the_innovations():
+    """A sensor precise against the odometry (1 cm, 0.01 rad): told half its SD, the pairings'
+    noise shares det(lambda R) / det(S) fall to 0.1-0.2 (the underestimate itself shrinks them), so
+    a cutoff of 0.25 counts none and the scale never moves; the default cutoff learns it."""
+    precise = {"sigma_r": 0.01, "sigma_b": 0.01}
+    slam, _, dups, mapped = _run(0, 0.5, 50, **precise)
+    blind, _, dups_blind, mapped_blind = _run(0, 0.5, 50, noise={"min_noise_share": 0.25}, **precise)
+    assert blind.noise.scale == 1.0 and dups_blind >= 20, (dups_blind, mapped_blind)
+    assert 2.5 <= slam.noise.scale <= 6.0
+    assert dups <= dups_blind / 4, (dups, mapped, dups_blind, mapped_blind)
+    matched, _, _, _ = _run(0, 1.0, 50, **precise)
+    assert matched.noise.scale == 1.0
 
 
 def test_told_the_right_noise_the_filter_runs_exactly_as_without_adaptation():

@@ -545,15 +545,19 @@ class NoiseAdaptationConfig:
         is off by at least this ratio up or down: a matched filter keeps the ``R`` it is given
         but for short spells (a wall contact, a slip the motion model misses).
     max_scale : the largest factor (in variance).
-    min_noise_share : only pairings whose innovation covariance is mostly sensor noise
+    min_noise_share : only pairings whose innovation covariance holds enough sensor noise
         (det(R) / det(S) at least this) are counted: where the pose or the feature is uncertain
-        (after a bump, a new feature), the distances say little about ``R``.
+        (after a bump, a new feature), the distances say little about ``R``. The share falls with
+        the very error being learnt: told half the sensor's SD, 80% of the simulated Scout's
+        pairings have shares of 0.15-0.24 (0.48-0.55 told the right noise; the office, fov 360,
+        30 deg/s, the wall pusher), so a cutoff of 0.25 would never let the scale move. Below about 0.1 (a sensor far more precise than
+        the odometry, or told a quarter of its SD) nothing is learnt.
     """
 
     window: int | None = 50
     trigger: float = 1.5
     max_scale: float = 16.0
-    min_noise_share: float = 0.25
+    min_noise_share: float = 0.1
 
     def __post_init__(self) -> None:
         optional_integer("noise.window", self.window, 5)

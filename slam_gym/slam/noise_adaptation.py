@@ -11,7 +11,7 @@ chi-square(2), and the median of the truncated distances is
     m(k) = -2 k ln(1 - F(g / k) / 2),   F(x) = 1 - exp(-x / 2),
 
 which grows with k (``truncated_median``). Every ``window`` pairings of trusted scans whose
-innovation covariance is mostly sensor noise (det(lambda R) / det(S) >= ``min_noise_share``),
+innovation covariance holds enough sensor noise (det(lambda R) / det(S) >= ``min_noise_share``),
 the filter solves m(k) = the observed median for k. When two estimates in a row are at least
 ``trigger`` (or at most 1 / ``trigger`` while lambda > 1), with k' their geometric mean and s
 the median noise share, lambda R is off by about r = 1 + (k' - 1) / s if A = H P H^T is right,
