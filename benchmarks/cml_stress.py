@@ -12,10 +12,10 @@ scan x driver {plan, random, wall_pusher} x association, on the office and on ra
 ``--seeds`` episodes of ``--steps`` steps each (``feature_distinctiveness="normal"``). Per cell,
 the median over seeds of: final map error (m), duplicates (share of mapped features whose true
 feature was already mapped, %), wrong pairings (% of pairings), median and 90th-percentile pose
-NEES, the same of the invariant NEES (``metrics.invariant_nees``: the NEES of the error the
-right-invariant filter's Gaussian describes, which stays chi-square under a large heading error;
-shown, judged by no target); and the sums over seeds of losses of track and relocations (none is right: nothing kidnaps
-these episodes). Then the targets of issue 12: JCBB map error at most 1.5x the known-association
+NEES, the same two of the invariant NEES (``metrics.invariant_nees``: the NEES of the error the
+right-invariant filter's Gaussian describes, which stays chi-square under a large heading
+error; shown, judged by no target); and the sums over seeds of losses of track and relocations
+(none is right: nothing kidnaps these episodes). Then the targets of issue 12: JCBB map error at most 1.5x the known-association
 one; duplicates under 10% and wrong pairings under 2% (jcbb and nn); no relocation; mismatch map
 error at most 2x the matched one; kidnaps at fov 68 detected within 30 steps, and the loss ending
 at the right place, whether by a relocation or by resuming: within 0.5 m and 0.3 rad of the true
@@ -354,8 +354,8 @@ def print_table(table: list[dict]) -> None:
     for e in table:
         print(f"| {e['layout']} | {e['fov']} | {e['noise']} | {e['clutter']} | {e['driver']} | {e['association']} | "
               f"{e['factor']:g} | {e['map_error']:.3f} | {e['duplicates_percent']:.1f} | {e['wrong_percent']:.2f} | "
-              f"{e['nees_median']:.2f} | {e['nees_p90']:.1f} | {e.get('invariant_nees_median', float('nan')):.2f} | "
-              f"{e.get('invariant_nees_p90', float('nan')):.1f} | {e['losses']} | {e['relocations']} |")
+              f"{e['nees_median']:.2f} | {e['nees_p90']:.1f} | {e['invariant_nees_median']:.2f} | "
+              f"{e['invariant_nees_p90']:.1f} | {e['losses']} | {e['relocations']} |")
 
 
 def print_variants(table: list[dict], kidnap_rows: list[dict]) -> None:

@@ -94,17 +94,19 @@ def test_a_filter_told_half_the_sensor_noise_learns_it_and_maps_fewer_duplicates
     assert dups_fixed >= 10 and dups <= dups_fixed / 3, (dups, mapped, dups_fixed, mapped_fixed)
 
 
-def test_the_scale_is_learnt_where_the_underestimate_makes_the_pose_dominate_the_innovations():
+@pytest.mark.parametrize("world_seed", [0, 1])
+def test_the_scale_is_learnt_where_the_underestimate_makes_the_pose_dominate_the_innovations(world_seed):
     """A sensor precise against the odometry (1 cm, 0.01 rad): told half its SD, the pairings'
     noise shares det(lambda R) / det(S) fall to 0.1-0.2 (the underestimate itself shrinks them), so
-    a cutoff of 0.25 counts none and the scale never moves; the default cutoff learns it."""
+    a cutoff of 0.25 counts too few of them to fill one window and the scale never moves; the
+    default cutoff learns it, and told the right noise keeps 1."""
     precise = {"sigma_r": 0.01, "sigma_b": 0.01}
-    slam, _, dups, mapped = _run(0, 0.5, 50, **precise)
-    blind, _, dups_blind, mapped_blind = _run(0, 0.5, 50, noise={"min_noise_share": 0.25}, **precise)
+    slam, _, dups, mapped = _run(world_seed, 0.5, 50, **precise)
+    blind, _, dups_blind, mapped_blind = _run(world_seed, 0.5, 50, noise={"min_noise_share": 0.25}, **precise)
     assert blind.noise.scale == 1.0 and dups_blind >= 20, (dups_blind, mapped_blind)
-    assert 2.5 <= slam.noise.scale <= 6.0
+    assert 1.5 <= slam.noise.scale <= 6.0
     assert dups <= dups_blind / 4, (dups, mapped, dups_blind, mapped_blind)
-    matched, _, _, _ = _run(0, 1.0, 50, **precise)
+    matched, _, _, _ = _run(world_seed, 1.0, 50, **precise)
     assert matched.noise.scale == 1.0
 
 

@@ -546,12 +546,14 @@ class NoiseAdaptationConfig:
         but for short spells (a wall contact, a slip the motion model misses).
     max_scale : the largest factor (in variance).
     min_noise_share : only pairings whose innovation covariance holds enough sensor noise
-        (det(R) / det(S) at least this) are counted: where the pose or the feature is uncertain
-        (after a bump, a new feature), the distances say little about ``R``. The share falls with
-        the very error being learnt: told half the sensor's SD, 80% of the simulated Scout's
-        pairings have shares of 0.15-0.24 (0.48-0.55 told the right noise; the office, fov 360,
-        30 deg/s, the wall pusher), so a cutoff of 0.25 would never let the scale move. Below about 0.1 (a sensor far more precise than
-        the odometry, or told a quarter of its SD) nothing is learnt.
+        (det(lambda R) / det(S) at least this) are counted: where the pose or the feature is
+        uncertain (after a bump, a new feature), the distances say little about ``R``. The share
+        falls with the very error being learnt: told half the sensor's SD, in the first 400 steps
+        of a wall-pusher episode in the office (fov 360, 30 deg/s) 80% of the pairings have
+        shares of 0.15-0.24 (0.48-0.55 told the right noise) and none reaches 0.25, and with a
+        cutoff of 0.25 the scale stays 1 for the whole episode. Where the shares stay below the
+        cutoff (a sensor far more precise than the odometry, or told a quarter of its SD), the
+        scale does not move.
     """
 
     window: int | None = 50

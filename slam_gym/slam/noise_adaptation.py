@@ -83,8 +83,8 @@ class SensorNoiseScale:
 
     def observe(self, d2, noise_share) -> None:
         """Learn from the individual distances ``d2`` (k,) of a trusted scan's pairings, each
-        computed with the scaled noise, and the sensor noise's shares det(R) / det(S) of their
-        innovation covariances (``NoiseAdaptationConfig.min_noise_share``)."""
+        computed with the scaled noise, and the sensor noise's shares det(lambda R) / det(S) of
+        their innovation covariances (``NoiseAdaptationConfig.min_noise_share``)."""
         if self.config.window is None or d2 is None or len(d2) == 0:
             return
         noise_share = np.asarray(noise_share, dtype=float)
