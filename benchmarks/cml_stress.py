@@ -13,18 +13,18 @@ scan x driver {plan, random, wall_pusher} x association, on the office and on ra
 the median over seeds of: final map error (m), duplicates (share of mapped features whose true
 feature was already mapped, %), wrong pairings (% of pairings), median and 90th-percentile pose
 NEES, the same two of the invariant NEES (``metrics.invariant_nees``: the NEES of the error the
-right-invariant filter's Gaussian describes, which stays chi-square under a large heading
-error; shown, judged by no target); and the sums over seeds of losses of track and relocations
-(none is right: nothing kidnaps these episodes). Then the targets of issue 12: JCBB map error
-at most 1.5x the known-association one; duplicates under 10% and wrong pairings under 2% (jcbb
-and nn); no relocation; mismatch map error at most 2x the matched one; kidnaps at fov 68 detected within 30 steps, and the loss ending
-at the right place, whether by a relocation or by resuming: within 0.5 m and 0.3 rad of the true
-pose, or where the next 20 steps (until another loss) pair at least 3 observations with features
-mapped before the kidnap, at most 10% of them wrongly (where an earlier failure left that part of
-the map off, the place the map holds is the right one; the distance to the true pose is printed
-beside the verdict); and on every seed of the wall pusher with known ids (no clutter) median
-pose NEES inside the 3-dof 95% band [0.22, 9.35], at most 10% of steps above it and pose error
-under 0.5 m.
+right-invariant filter's Gaussian describes, which stays chi-square under a large heading error;
+shown, judged by no target); and the sums over seeds of losses of track and relocations (none is
+right: nothing kidnaps these episodes). Then the targets of issue 12: JCBB map error at most 1.5x
+the known-association one; duplicates under 10% and wrong pairings under 2% (jcbb and nn); no
+relocation; mismatch map error at most 2x the matched one; kidnaps at fov 68 detected within 30
+steps, and the loss ending at the right place, whether by a relocation or by resuming: within 0.5 m
+and 0.3 rad of the true pose, or where the next 20 steps (until another loss) pair at least 3
+observations with features mapped before the kidnap, at most 10% of them wrongly (where an earlier
+failure left that part of the map off, the place the map holds is the right one; the distance to
+the true pose is printed beside the verdict); and on every seed of the wall pusher with known ids
+(no clutter) median pose NEES inside the 3-dof 95% band [0.22, 9.35], at most 10% of steps above it
+and pose error under 0.5 m.
 
     python benchmarks/cml_stress.py [--seeds 3] [--steps 2000] [--workers 2] [--out DIR]
                                     [--variant NAME=JSON ...]
