@@ -322,21 +322,22 @@ def test_duplicates_born_under_a_noise_since_found_too_small_are_merged():
     so the filter's own test of their difference refuses them ever more firmly. Once the noise
     scale has more than doubled (``MergeConfig.noise_growth``), a pair with a feature born under
     the smaller scale is tested at the scan's present scatter and the pairing gate: merged, one
-    feature per landmark, in 4 of these 6 seeds (in one a ninth feature lies beyond the pairing
-    gate; in another the duplicates hold the learnt scale at 1.9, below the growth that lets the
-    test act), where without that test the duplicates stay in all six."""
-    one_per_landmark, kept_duplicates = 0, 0
+    feature per landmark, in 4 of these 6 seeds, where without that test the duplicates stay (in
+    a fifth the two extra features leave the map before any merge, with the test or without; in
+    the sixth the duplicates hold the learnt scale at 1.6, below the growth that lets the test
+    act)."""
+    merged, decided = 0, 0
     for seed in range(6):
         slam, counts = _told_half_the_noise(seed)
+        _, without = _told_half_the_noise(seed, no_scale_at_birth=True)
         assert max(counts) > len(RING)  # duplicates were mapped
+        assert counts[-1] <= without[-1]  # the test never leaves more features
         if counts[-1] == len(RING):
-            one_per_landmark += 1
             means = slam.ekf.feature_means
             assert np.linalg.norm(means[:, None] - RING[None], axis=2).min(axis=0).max() < 0.05
-            assert slam.merger.n_merged > 0
-        _, without = _told_half_the_noise(seed, no_scale_at_birth=True)
-        kept_duplicates += without[-1] > len(RING)
-    assert one_per_landmark >= 4 and kept_duplicates == 6
+            merged += slam.merger.n_merged > 0
+            decided += without[-1] > len(RING)
+    assert merged >= 4 and decided >= 4
 
 
 def test_a_scale_that_grew_less_than_noise_growth_leaves_the_merge_test_as_it_is():

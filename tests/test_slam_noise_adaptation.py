@@ -110,6 +110,18 @@ def test_the_scale_is_learnt_where_the_underestimate_makes_the_pose_dominate_the
     assert matched.noise.scale == 1.0
 
 
+def test_a_relative_cutoff_learns_where_every_share_is_below_the_fixed_one():
+    """Odometry twice as noisy as above: told half the sensor's SD, the shares lie below 0.1, so
+    the default learns nothing and maps many duplicates; a cutoff set by each window's median
+    share (``relative_share``) learns the scale."""
+    world = {"sigma_r": 0.01, "sigma_b": 0.01, "odo_frac": (0.1, 0.05, 0.1)}
+    fixed, _, dups_fixed, mapped_fixed = _run(0, 0.5, 50, **world)
+    slam, _, dups, mapped = _run(0, 0.5, 50, noise={"relative_share": 0.5}, **world)
+    assert fixed.noise.scale == 1.0 and dups_fixed >= 10, (dups_fixed, mapped_fixed)
+    assert 2.0 <= slam.noise.scale <= 6.0
+    assert dups <= dups_fixed / 4, (dups, mapped, dups_fixed, mapped_fixed)
+
+
 def test_told_the_right_noise_the_filter_runs_exactly_as_without_adaptation():
     slam, report, _, _ = _run(0, 1.0, 50)
     _, fixed, _, _ = _run(0, 1.0, None)
@@ -120,6 +132,7 @@ def test_told_the_right_noise_the_filter_runs_exactly_as_without_adaptation():
 def test_bad_noise_settings_are_value_errors():
     for settings, name in (({"window": 2}, "noise.window"), ({"trigger": 1.0}, "noise.trigger"),
                            ({"max_scale": 0.5}, "noise.max_scale"), ({"min_noise_share": 1.0}, "noise.min_noise_share"),
+                           ({"relative_share": 0.0}, "noise.relative_share"), ({"relative_share": 1.5}, "noise.relative_share"),
                            ({"windows": 5}, "windows")):
         with pytest.raises(ValueError, match=name):
             FeatureSLAMConfig.from_dict({"noise": settings})

@@ -553,19 +553,31 @@ class NoiseAdaptationConfig:
         shares of 0.15-0.24 (0.48-0.55 told the right noise) and none reaches 0.25, and with a
         cutoff of 0.25 the scale stays 1 for the whole episode. Where the shares stay below the
         cutoff (a sensor far more precise than the odometry, or told a quarter of its SD), the
-        scale does not move.
+        scale does not move; see ``relative_share``.
+    relative_share : None (the default): the cutoff is ``min_noise_share``. A number in (0, 1]:
+        every ``window`` pairings (counted or not) set their own cutoff, ``min(min_noise_share,
+        relative_share x their median share)``, so that only the pairings far more
+        pose-dominated than the window's typical one are left out, whatever the typical share:
+        for a sensor far more precise than the odometry, whose shares stay under
+        ``min_noise_share`` even told the right noise. The price: innovations the pose model
+        under-predicts (a wall contact, a linearisation under a wide heading) weigh on the scale
+        too. In the synthetic world of ``tests/test_slam_noise_adaptation.py`` with the noisier
+        odometry, told the right noise, one of three runs ends at a scale of 2.0.
     """
 
     window: int | None = 50
     trigger: float = 1.5
     max_scale: float = 16.0
     min_noise_share: float = 0.1
+    relative_share: float | None = None
 
     def __post_init__(self) -> None:
         optional_integer("noise.window", self.window, 5)
         number("noise.min_noise_share", self.min_noise_share, 0.0, 1.0, high_open=True)
         number("noise.trigger", self.trigger, 1.0, low_open=True)
         number("noise.max_scale", self.max_scale, 1.0)
+        if self.relative_share is not None:
+            number("noise.relative_share", self.relative_share, 0.0, 1.0, low_open=True)
 
 
 def overlay_settings(base: dict, changes: dict) -> dict:

@@ -12,7 +12,9 @@ chi-square(2), and the median of the truncated distances is
 
 which grows with k (``truncated_median``). Every ``window`` pairings of trusted scans whose
 innovation covariance holds enough sensor noise (det(lambda R) / det(S) >= ``min_noise_share``),
-the filter solves m(k) = the observed median for k. When two estimates in a row are at least
+the filter solves m(k) = the observed median for k (with ``relative_share``, the window holds
+every pairing, and those whose share is under min(``min_noise_share``, ``relative_share`` x the
+window's median share) are left out). When two estimates in a row are at least
 ``trigger`` (or at most 1 / ``trigger`` while lambda > 1), with k' their geometric mean and s
 the median noise share, lambda R is off by about r = 1 + (k' - 1) / s if A = H P H^T is right,
 and lambda <- clip(lambda sqrt(r), 1, max_scale): half that step in log, since A grows with R
@@ -84,19 +86,27 @@ class SensorNoiseScale:
     def observe(self, d2, noise_share) -> None:
         """Learn from the individual distances ``d2`` (k,) of a trusted scan's pairings, each
         computed with the scaled noise, and the sensor noise's shares det(lambda R) / det(S) of
-        their innovation covariances (``NoiseAdaptationConfig.min_noise_share``)."""
+        their innovation covariances (``NoiseAdaptationConfig.min_noise_share``,
+        ``relative_share``)."""
         if self.config.window is None or d2 is None or len(d2) == 0:
             return
         noise_share = np.asarray(noise_share, dtype=float)
-        counted = noise_share >= self.config.min_noise_share
+        relative = self.config.relative_share is not None
+        # With a relative cutoff every pairing is kept: the window's own shares set the cutoff.
+        counted = np.ones(len(noise_share), bool) if relative else noise_share >= self.config.min_noise_share
         self._d2.append(np.asarray(d2, dtype=float)[counted])
         self._shares.append(noise_share[counted])
         self._n += int(counted.sum())
         if self._n < self.config.window:
             return
-        median = _median(np.concatenate(self._d2))
-        share = _median(np.concatenate(self._shares))
+        d2_all, shares = np.concatenate(self._d2), np.concatenate(self._shares)
         self._d2, self._shares, self._n = [], [], 0
+        if relative:
+            cutoff = min(self.config.min_noise_share, self.config.relative_share * _median(shares.copy()))
+            kept = shares >= cutoff  # at least the half above the median
+            d2_all, shares = d2_all[kept], shares[kept]
+        median = _median(d2_all)
+        share = _median(shares)
         c = self.config
         side, k = self._side(median)
         if side and self._last is not None and side == self._last[0]:
