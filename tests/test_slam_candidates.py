@@ -326,7 +326,7 @@ def test_duplicates_born_under_a_noise_since_found_too_small_are_merged():
     a fifth the two extra features leave the map before any merge, with the test or without; in
     the sixth the duplicates hold the learnt scale at 1.6, below the growth that lets the test
     act)."""
-    merged, decided = 0, 0
+    shown = 0
     for seed in range(6):
         slam, counts = _told_half_the_noise(seed)
         _, without = _told_half_the_noise(seed, no_scale_at_birth=True)
@@ -335,9 +335,8 @@ def test_duplicates_born_under_a_noise_since_found_too_small_are_merged():
         if counts[-1] == len(RING):
             means = slam.ekf.feature_means
             assert np.linalg.norm(means[:, None] - RING[None], axis=2).min(axis=0).max() < 0.05
-            merged += slam.merger.n_merged > 0
-            decided += without[-1] > len(RING)
-    assert merged >= 4 and decided >= 4
+            shown += slam.merger.n_merged > 0 and without[-1] > len(RING)
+    assert shown >= 4
 
 
 def test_a_scale_that_grew_less_than_noise_growth_leaves_the_merge_test_as_it_is():

@@ -111,9 +111,9 @@ def test_the_scale_is_learnt_where_the_underestimate_makes_the_pose_dominate_the
 
 
 def test_a_relative_cutoff_learns_where_every_share_is_below_the_fixed_one():
-    """Odometry twice as noisy as above: told half the sensor's SD, the shares lie below 0.1, so
-    the default learns nothing and maps many duplicates; a cutoff set by each window's median
-    share (``relative_share``) learns the scale."""
+    """Noisier odometry (SD 10%, 5% and 10% of the travel and turn): told half the sensor's SD,
+    the shares lie below 0.1, so the default learns nothing and maps many duplicates; a cutoff
+    set by each window's median share (``relative_share``) learns the scale."""
     world = {"sigma_r": 0.01, "sigma_b": 0.01, "odo_frac": (0.1, 0.05, 0.1)}
     fixed, _, dups_fixed, mapped_fixed = _run(0, 0.5, 50, **world)
     slam, _, dups, mapped = _run(0, 0.5, 50, noise={"relative_share": 0.5}, **world)

@@ -257,8 +257,9 @@ def test_pose_offset_is_the_pose_error_the_observations_imply():
 
 
 def _push_against_a_wall(**slip):
-    """Worst pose error, steps in collision, steps lost, and (error before, error after) of each
-    relocation, over 300 steps pushing a wall after 60 along the corridor."""
+    """Worst pose error from the end of 60 steps along the corridor on, steps in collision and
+    steps lost over the 300 steps pushing a wall that follow, and (error at the previous step,
+    error after) of each relocation among them."""
     env = gym.make("ScoutSLAM-v0", max_episode_steps=10_000, observation_keys=("pose_estimate",),
                    slam_config={"slip": slip})
     obs, info = env.reset(seed=0)
@@ -288,8 +289,8 @@ def test_the_slip_monitor_alone_bounds_the_push():
     worst, collided, lost, relocated = _push_against_a_wall(bump_share=None)
     assert collided > 200
     # Where the slide ends in a corner the filter has fallen behind (0.9 m) and may lose track
-    # for a few scans; if its relocation moves it, it moves it at least halfway to the true pose
-    # (from 0.64 m to 0.30 and 0.24 m: the slide goes on).
+    # for a few scans; each relocation at least halves the error (0.64 m to 0.30 and 0.24 m:
+    # the slide goes on).
     assert worst < 1.25 and lost <= 10
     assert all(after < 0.5 * before for before, after in relocated)
 

@@ -540,7 +540,9 @@ class NoiseAdaptationConfig:
 
     Parameters
     ----------
-    window : pairings per estimate; None: ``R`` is used as given.
+    window : pairings per estimate (counted ones; with ``relative_share`` every pairing, of which
+        those at or above the window's cutoff, at least half, are used); None: ``R`` is used as
+        given.
     trigger : the factor changes only when two estimates in a row say the innovation covariance
         is off by at least this ratio up or down: a matched filter keeps the ``R`` it is given
         but for short spells (a wall contact, a slip the motion model misses).
@@ -555,14 +557,15 @@ class NoiseAdaptationConfig:
         cutoff (a sensor far more precise than the odometry, or told a quarter of its SD), the
         scale does not move; see ``relative_share``.
     relative_share : None (the default): the cutoff is ``min_noise_share``. A number in (0, 1]:
-        every ``window`` pairings (counted or not) set their own cutoff, ``min(min_noise_share,
+        every ``window`` pairings, whatever their share, set their own cutoff, ``min(min_noise_share,
         relative_share x their median share)``, so that only the pairings far more
         pose-dominated than the window's typical one are left out, whatever the typical share:
         for a sensor far more precise than the odometry, whose shares stay under
         ``min_noise_share`` even told the right noise. The price: innovations the pose model
         under-predicts (a wall contact, a linearisation under a wide heading) weigh on the scale
-        too. In the synthetic world of ``tests/test_slam_noise_adaptation.py`` with the noisier
-        odometry, told the right noise, one of three runs ends at a scale of 2.0.
+        too. In the synthetic loop of ``tests/test_slam_noise_adaptation.py`` with the noisier
+        odometry, told the right noise, at 0.5, world seeds 0 and 1 keep a scale of 1 and seed 2
+        ends at 2.0.
     """
 
     window: int | None = 50
