@@ -81,6 +81,30 @@ def test_a_split_learns_no_heading_from_features_placed_under_the_same_uncertain
         assert heading_sd < 0.45
 
 
+def test_the_collapse_weighs_every_component_the_hypothesis_fits():
+    """Heading prior N(0, 0.8^2); a scan whose two pairings have the density of a heading reading
+    N(0.3, 0.3^2) at every component, though the gates choose them at the one component nearest
+    0.3 only (elsewhere the scan pairs nothing, at a clutter density too small to compete). The
+    collapse is that hypothesis' posterior over all the components: near the product of the two
+    Gaussians (mean 0.263, SD 0.281) blurred by the components' own SD (0.1), not the one
+    component the gates chose (SD 0.1)."""
+    ekf = FeatureEKF(np.zeros(3))
+    ekf.P = np.diag([1e-4, 1e-4, 0.8**2])
+    z = np.array([[2.0, 0.3], [2.2, -0.2]])
+    ekf.add_features(z, R)
+    offsets, _, gain, _ = heading_components(ekf, 0.1)
+    chosen = ekf.x[2] + gain[2] * offsets[np.argmin(np.abs(ekf.x[2] + gain[2] * offsets - 0.3))]
+
+    def associate(comp):
+        return np.array([0, 1] if abs(comp.x[2] - chosen) < 1e-9 else [-1, -1], dtype=np.intp)
+
+    split = split_heading(ekf, 0.1, 0.9, -30.0, associate, lambda comp, assoc: -0.5 * ((comp.x[2] - 0.3) / 0.3) ** 2)
+    assert split.dominant and split.assoc.tolist() == [0, 1]
+    post_var = 1.0 / (1.0 / 0.8**2 + 1.0 / 0.3**2)
+    assert split.x[2] == pytest.approx(0.3 * post_var / 0.3**2, abs=0.02)
+    assert math.sqrt(post_var) < math.sqrt(split.P[2, 2]) < math.sqrt(post_var + 0.1**2) + 0.01
+
+
 def _scan(pose, features, rng):
     zr = range_bearing(pose, features)
     seen = (np.abs(zr[:, 1]) <= FOV / 2) & (zr[:, 0] < 3.0)

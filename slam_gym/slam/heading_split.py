@@ -26,11 +26,17 @@ those features, which say nothing of the heading, fit every component alike (add
 they would fit only the components near the mean and narrow the heading on no evidence).
 
 When the most likely pairing hypothesis pairs at least ``MIN_PAIRED`` observations and holds at
-least ``dominance`` of the posterior weight, the prior is collapsed to the moment-matched sum of
-that hypothesis' components (a rank-1 widening of ``P_c`` along ``K``), on which the ordinary
-association and update then run with a heading SD near ``component_sd``. What becomes of a
-scan no hypothesis dominates is the caller's choice (``FeatureSLAM`` holds it back if the most
-likely hypothesis pairs anything, and pairs none of it if that hypothesis pairs nothing).
+least ``dominance`` of the posterior weight, the prior is collapsed to that hypothesis' posterior
+over the Gaussian sum: every component weighed by its prior weight times the hypothesis'
+density there (its pairings' Gaussian density and its detection term), moment-matched (a rank-1
+widening of ``P_c`` along ``K``). Every component counts, not only those whose own association
+chose the hypothesis: the gates' hard choice leaves a hypothesis chosen at one or two
+components, and matched over those alone the collapse would be as certain as one component
+(``component_sd``) wherever the scan fits a range of headings. The ordinary association and
+update then run on the collapsed prior, so the scan's heading evidence counts in the weights and
+once more in the update. What becomes of a scan no hypothesis dominates is the caller's choice
+(``FeatureSLAM`` holds it back if the most likely hypothesis pairs anything, and pairs none of
+it if that hypothesis pairs nothing).
 """
 
 from __future__ import annotations
@@ -91,7 +97,8 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
                   log_detection: Callable[[FeatureEKF, np.ndarray], float] | None = None) -> HeadingSplit:
     """The heading split of ``ekf``'s prior scored on a scan (module docstring): the most likely
     hypothesis, dominant when it pairs at least ``MIN_PAIRED`` observations and holds at least
-    ``dominance`` of the posterior weight.
+    ``dominance`` of the posterior weight, and then the prior collapsed to its posterior over all
+    the components.
 
     ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
     ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
@@ -117,8 +124,16 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
     mine = np.array([h == best for h in hypotheses])
     if int((assoc >= 0).sum()) < MIN_PAIRED or post[mine].sum() < dominance:
         return HeadingSplit(assoc, None, None)
-    w = post[mine] / post[mine].sum()
-    mean_d = float(w @ offsets[mine])
-    var_d = float(w @ (offsets[mine] - mean_d) ** 2)
+    # The hypothesis' posterior over all the components, whether or not a component's own
+    # association chose it (module docstring); its clutter term, the same at each, cancels.
+    # The components are built again rather than kept: each holds a copy of P.
+    fit = np.empty(len(offsets))
+    for k, d in enumerate(offsets):
+        comp = ekf.moved(gain * d, Pc)
+        fit[k] = log_w[k] + log_likelihood(comp, assoc) + (log_detection(comp, assoc) if log_detection else 0.0)
+    w = np.exp(fit - fit.max())
+    w /= w.sum()
+    mean_d = float(w @ offsets)
+    var_d = float(w @ (offsets - mean_d) ** 2)
     collapsed = ekf.moved(gain * mean_d, Pc + var_d * np.outer(gain, gain))
     return HeadingSplit(assoc, collapsed.x, collapsed.P)
