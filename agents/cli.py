@@ -282,6 +282,10 @@ def replay(args: argparse.Namespace) -> int:
     try:
         trace = SLAMTrace.load(args.trace)
         settings = dict(trace.config or {})
+        try:
+            FeatureSLAMConfig.from_dict(settings)
+        except ValueError as exc:
+            raise ValueError(f"{args.trace}: its recorded SLAM settings: {exc}") from None
         if args.slam_config:
             text, source = args.slam_config, "--slam-config"
             if os.path.isfile(text):
@@ -313,7 +317,7 @@ def replay(args: argparse.Namespace) -> int:
         try:
             write_json(os.path.join(args.out, "replay.json"), {"trace": args.trace, "config": settings,
                                                               "summary": result.summary})
-        except OSError as exc:
+        except (OSError, ValueError) as exc:  # (ValueError: a replay.json that is a directory or a link)
             raise SystemExit(f"slam-gym replay: cannot write {args.out}/replay.json ({exc})") from None
         print(f"wrote {args.out}/replay.json")
     return 0

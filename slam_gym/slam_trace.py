@@ -41,7 +41,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import time
+import tokenize
 import zipfile
 import zlib
 from dataclasses import asdict, dataclass, field
@@ -52,6 +54,12 @@ from slam_gym import metrics
 from slam_gym.atomic_file import write_atomically
 from slam_gym.ground_truth import FeatureTruth
 from slam_gym.validation import plain
+
+# What a damaged or foreign zip raises while it is read: an encrypted member (RuntimeError), a
+# compression method zipfile lacks (NotImplementedError), an .npy header cut short
+# (tokenize.TokenError), besides the usual I/O and format errors.
+_UNREADABLE = (OSError, zipfile.BadZipFile, EOFError, zlib.error, RuntimeError, NotImplementedError,
+               tokenize.TokenError)
 
 FORMAT = "slam_gym.slam_trace/1"
 _REQUIRED = ("format", "meta", "u", "Q", "bumped", "scan_offsets", "z", "attrs", "contact_offsets", "contacts")
@@ -95,8 +103,9 @@ class SLAMTrace:
     # ------------------------------------------------------------------ file
     def save(self, path: str) -> None:
         """Write the trace as one ``.npz`` file (temporary file, then rename: never half-written).
-        A trace that ``load`` would refuse (a step's shapes, non-finite values, offsets, meta)
-        raises ``ValueError`` naming the step and what is wrong, and nothing is written."""
+        A trace that ``load`` would refuse (a step's shapes, non-finite values, offsets, meta), or
+        whose ground truth (``true_ids``, ``true_pose``) some steps hold and others not, raises
+        ``ValueError`` naming the step and what is wrong, and nothing is written."""
         steps = [_checked_step(k, s) for k, s in enumerate(self.steps)]
         scan_offsets = np.concatenate([[0], np.cumsum([len(s.z) for s in steps])]).astype(np.int64)
         contact_offsets = np.concatenate([[0], np.cumsum([len(s.contacts) for s in steps])]).astype(np.int64)
@@ -121,9 +130,15 @@ class SLAMTrace:
             arrays["R_obs"] = np.concatenate(
                 [np.broadcast_to(shared if s.R is None else s.R, (len(s.z), 2, 2)) for s in steps]
             ).reshape(-1, 2, 2)
-        if steps and all(s.true_ids is not None for s in steps):
+        for name in ("true_ids", "true_pose"):
+            given = [getattr(s, name) is not None for s in steps]
+            if any(given) and not all(given):
+                # the format stores the ground truth of every step or of none: refuse to drop it
+                raise ValueError(f"step {given.index(False)} has no {name} though step {given.index(True)} has: "
+                                 f"a trace holds the {name} of every step or of none")
+        if steps and steps[0].true_ids is not None:
             arrays["true_ids"] = np.concatenate([s.true_ids for s in steps])
-        if steps and all(s.true_pose is not None for s in steps):
+        if steps and steps[0].true_pose is not None:
             arrays["true_pose"] = np.array([s.true_pose for s in steps], dtype=float).reshape(-1, 3)
         if self.true_features is not None:
             arrays["true_features"] = np.asarray(self.true_features, dtype=float).reshape(-1, 2)
@@ -139,9 +154,15 @@ class SLAMTrace:
         if not isinstance(path, (str, os.PathLike)):
             raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
         try:
-            fh = open(path, "rb")
+            # not blocking: a named pipe opened for reading would wait for a writer
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
         except OSError as exc:
             raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            # a device or a pipe: a zip's directory is looked for at its end, which may never come
+            os.close(fd)
+            raise ValueError(f"{path}: not a regular file, so not a .npz file")
+        fh = os.fdopen(fd, "rb")
         # One open file for the checks and the arrays: a file swapped in between is never read.
         with fh:
             try:
@@ -157,7 +178,7 @@ class SLAMTrace:
                 raise ValueError(str(exc)) from None
             except ValueError as exc:
                 raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
-            except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            except _UNREADABLE as exc:
                 raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
             try:
                 fh.seek(0)
@@ -168,11 +189,11 @@ class SLAMTrace:
                     arrays = {k: data[k] for k in _REQUIRED + _OPTIONAL if k in data.files}
             except ValueError as exc:
                 raise ValueError(f"{path}: not a slam_gym SLAM trace ({exc})") from None
-            except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            except _UNREADABLE as exc:
                 raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
         try:
             return cls._from_arrays(arrays)
-        except (ValueError, TypeError, KeyError) as exc:
+        except (ValueError, TypeError, KeyError, OverflowError) as exc:
             raise ValueError(f"{path}: {exc}") from None
 
     @classmethod
@@ -238,8 +259,7 @@ class SLAMTrace:
                 raise ValueError("true_ids name features that true_features does not hold")
         if true_ids is not None and len(true_ids) and true_ids.min() < -1:
             raise ValueError(f"true_ids must be feature indices or -1 (clutter), got {int(true_ids.min())}")
-        start_pose = np.asarray(meta.get("start_pose"), float)
-        R = np.asarray(meta.get("R"), float)
+        start_pose, R = (_meta_array(meta, key) for key in ("start_pose", "R"))
         _check_shape("meta start_pose", start_pose, (3,))
         _check_shape("meta R", R, (2, 2))
         if not (np.isfinite(start_pose).all() and np.isfinite(R).all()):
@@ -321,6 +341,15 @@ def _checked_step(k: int, s: SLAMInput) -> SLAMInput:
 
 def _stack(blocks: list) -> np.ndarray:
     return np.concatenate([np.asarray(b, float).reshape(-1, 2) for b in blocks]) if blocks else np.zeros((0, 2))
+
+
+def _meta_array(meta: dict, key: str) -> np.ndarray:
+    """``meta[key]`` as a float array; ``ValueError`` naming it when it holds no numbers (a dict, a
+    string, an int beyond the float range)."""
+    try:
+        return np.asarray(meta.get(key), float)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"meta {key} must hold numbers ({exc})") from None
 
 
 def _check_shape(name: str, value: np.ndarray, shape: tuple) -> None:

@@ -39,8 +39,8 @@ def number(
 ) -> float:
     """A finite real in [low, high] (or open at either end): an int or a float, Python's or numpy's;
     booleans, Fractions and Decimals are rejected."""
-    if isinstance(value, _BOOLS) or not isinstance(value, _REALS) or not math.isfinite(value):
-        raise ValueError(f"{name}={value!r} must be a finite number")
+    if isinstance(value, _BOOLS) or not isinstance(value, _REALS) or not _finite(value):
+        raise ValueError(f"{name}={_shown(value)} must be a finite number")
     bad_low = value <= low if low_open else value < low
     bad_high = value >= high if high_open else value > high
     if bad_low or bad_high:
@@ -48,6 +48,20 @@ def number(
         hi = ")" if high_open else "]"
         raise ValueError(f"{name}={value!r} must lie in {lo}{low}, {high}{hi}")
     return float(value)
+
+
+def _finite(value) -> bool:
+    """Whether a real is finite as a float (an int beyond the float range is not)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _shown(value) -> str:
+    """``repr(value)``, cut short (an int of thousands of digits)."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:20] + "..." + text[-10:]
 
 
 def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:

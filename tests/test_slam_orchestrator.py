@@ -108,6 +108,20 @@ def test_inputs_a_log_may_hold_are_taken_as_they_are_meant():
     assert slam.t == 4 and np.isfinite(slam.ekf.P).all()
 
 
+def test_a_hypothesis_whose_innovation_covariance_is_singular_to_working_precision_is_not_paired():
+    """A range SD of one micron beside a pose SD of 100 m (both accepted): the joint innovation
+    covariance of two pairings is singular in float64. The joint test refuses that hypothesis as
+    it refuses any it cannot pass, where solving with it would raise LinAlgError mid-step."""
+    rng = np.random.default_rng(42)
+    landmarks = rng.uniform(-4, 4, size=(40, 2))
+    landmarks = landmarks[np.hypot(landmarks[:, 0], landmarks[:, 1]) < 3]
+    z = np.c_[np.hypot(landmarks[:, 0], landmarks[:, 1]), np.arctan2(landmarks[:, 1], landmarks[:, 0])]
+    slam = FeatureSLAM(rng=np.random.default_rng(0))
+    for _ in range(4):
+        slam.step(np.zeros(3), 1e4 * np.eye(3), z, None, np.diag([1e-12, 1e-4]))
+    assert slam.t == 4 and slam.n_features == len(landmarks) and np.isfinite(slam.ekf.P).all()
+
+
 @pytest.mark.parametrize("call,error,needle", [
     (lambda: FeatureSLAM("jcbb"), TypeError, "config must be a FeatureSLAMConfig"),
     (lambda: FeatureSLAM(rng=5), TypeError, "rng must be a numpy.random.Generator"),

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import zipfile
 
 import gymnasium as gym
@@ -150,6 +151,59 @@ def test_non_finite_values_pickles_and_non_zip_files_are_refused(tmp_path):
         SLAMTrace.load(str(tmp_path / "missing.npz"))
 
 
+def test_pipes_devices_and_zips_zipfile_cannot_read_are_refused_naming_the_file(tmp_path):
+    """A named pipe (opening it would wait for a writer) and a device (the zip directory is looked
+    for at an end that never comes) are refused at once; so are an encrypted member, one of a
+    compression zipfile lacks, an .npy header cut short and a start pose no float holds."""
+    trace, _, _ = _record(tmp_path)
+    good = os.path.join(str(tmp_path), "episode-0000.npz")
+    outcome = []
+    pipe = str(tmp_path / "pipe.npz")
+    os.mkfifo(pipe)
+
+    def load(path):
+        try:
+            SLAMTrace.load(path)
+        except ValueError as exc:
+            outcome.append(str(exc))
+
+    for path in [pipe] + (["/dev/zero"] if os.path.exists("/dev/zero") else []):
+        worker = threading.Thread(target=load, args=(path,), daemon=True)
+        worker.start()
+        worker.join(timeout=20)
+        assert not worker.is_alive(), f"loading {path} does not return"
+        assert outcome[-1].startswith(path) and "not a regular file" in outcome[-1]
+    with zipfile.ZipFile(good) as src:
+        members = [(info, src.read(info)) for info in src.infolist()]
+    for name, flag, method in (("encrypted.npz", 0x1, None), ("method99.npz", 0, 99)):
+        with zipfile.ZipFile(str(tmp_path / name), "w") as dst:
+            for info, data in members:
+                dst.writestr(info.filename, data)
+        raw = bytearray((tmp_path / name).read_bytes())
+        for signature, flag_at, method_at in ((b"PK\x03\x04", 6, 8), (b"PK\x01\x02", 8, 10)):
+            at = raw.find(signature)
+            while at >= 0:
+                raw[at + flag_at] |= flag
+                if method is not None:
+                    raw[at + method_at:at + method_at + 2] = method.to_bytes(2, "little")
+                at = raw.find(signature, at + 4)
+        (tmp_path / name).write_bytes(bytes(raw))
+        with pytest.raises(ValueError, match=f"{name}: cannot be read as a .npz file"):
+            SLAMTrace.load(str(tmp_path / name))
+    cut = bytes(b"\x93NUMPY\x01\x00" + (10).to_bytes(2, "little") + b"{'a': __im")
+    with zipfile.ZipFile(str(tmp_path / "cut.npz"), "w") as dst:
+        for info, data in members:
+            dst.writestr(info.filename, cut if info.filename == "u.npy" else data)
+    with pytest.raises(ValueError, match="cut.npz"):
+        SLAMTrace.load(str(tmp_path / "cut.npz"))
+    with np.load(good, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+    meta["start_pose"] = [10**400, 0, 0]
+    _rewrite(good, str(tmp_path / "huge.npz"), meta=np.array(json.dumps(meta)))
+    with pytest.raises(ValueError, match="huge.npz: meta start_pose must hold numbers"):
+        SLAMTrace.load(str(tmp_path / "huge.npz"))
+
+
 def test_a_trace_whose_arrays_would_not_fit_in_memory_is_refused_before_reading(tmp_path):
     trace, _, _ = _record(tmp_path)
     good = os.path.join(str(tmp_path), "episode-0000.npz")
@@ -258,10 +312,19 @@ def test_the_cli_replays_a_trace_with_other_settings_and_refuses_a_bad_one(tmp_p
     deep.write_text("[" * 100_000 + "]" * 100_000)
     (tmp_path / "latin1.json").write_bytes(b'{"memory": "\xff"}')
     (tmp_path / "afile").write_text("")
+    blocked = tmp_path / "blocked"
+    (blocked / "replay.json").mkdir(parents=True)  # the file to write is a directory
+    with np.load(path, allow_pickle=False) as data:
+        meta = json.loads(str(data["meta"]))
+    meta["config"]["memory"]["bogus"] = 1
+    recorded_bad = str(tmp_path / "bad-config.npz")
+    _rewrite(path, recorded_bad, meta=np.array(json.dumps(meta)))
     for argv, needle in (([path, "--slam-config", str(deep)], "deep.json: not valid JSON"),
                          ([path, "--slam-config", str(tmp_path / "latin1.json")], "latin1.json: cannot be read as UTF-8"),
                          ([path, "--out", str(tmp_path / "afile")], "is a file, not a directory"),
-                         ([path, "--seed", "-1"], "--seed: must be a non-negative integer")):
+                         ([path, "--seed", "-1"], "--seed: must be a non-negative integer"),
+                         ([recorded_bad, "--association", "nn"], "bad-config.npz: its recorded SLAM settings"),
+                         ([path, "--out", str(blocked)], "cannot write")):
         refused = subprocess.run([sys.executable, "-m", "agents", "replay", *argv], capture_output=True, text=True,
                                  timeout=300)
         assert refused.returncode != 0 and needle in refused.stderr and "Traceback" not in refused.stderr, refused.stderr
@@ -378,7 +441,10 @@ def test_save_refuses_what_load_would_refuse_and_keeps_the_file_it_would_replace
                             ({"u": np.zeros(2)}, "trace step 1: u has shape"),
                             ({"true_ids": np.zeros(len(good_step.z) + 1, np.int64)}, "trace step 1: true_ids"),
                             ({"z": np.full_like(good_step.z, np.nan)}, "non-finite"),
-                            ({"bumped": "no"}, "trace step 1: bumped must be a bool")):
+                            ({"bumped": "no"}, "trace step 1: bumped must be a bool"),
+                            # ground truth for some steps only: saved, it would be dropped for all
+                            ({"true_ids": None}, "step 1 has no true_ids though step 0 has"),
+                            ({"true_pose": None}, "step 1 has no true_pose though step 0 has")):
         trace.steps[1] = SLAMInput(**{**good_step.__dict__, **change})
         with pytest.raises(ValueError, match=message):
             trace.save(path)

@@ -37,6 +37,8 @@ from slam_gym.envs import ScoutSLAMEnv
         ({"slam": "appearance", "slam_config": {"recognizer": {"profile_bands": 64}}}, ["profile_bands", "camera_shape"]),
         ({"slam": "appearance", "slam_config": {"place_sigma": 1e-160}}, ["place_sigma"]),
         ({"report_timing": "yes"}, ["report_timing"]),
+        ({"encoder_noise_deg_s": 10**400}, ["encoder_noise_deg_s", "finite"]),  # an int no float holds
+        ({"slam_config": {"sensor": {"max_range": 10**400}}}, ["sensor.max_range", "finite"]),
     ],
 )
 def test_bad_keywords_name_the_setting_and_what_is_allowed(kwargs, names):

@@ -123,7 +123,10 @@ def joint_d2(z, zhat, S_pred, R, assoc) -> float:
     S = np.asarray(S_pred)[np.ix_(rows, rows)] + sensor_noise.block_diagonal(sensor_noise.rows(np.asarray(R, float), obs),
                                                                              len(obs))
     nu = nu.ravel()
-    return float(nu @ np.linalg.solve(S, nu))
+    try:
+        return float(nu @ np.linalg.solve(S, nu))
+    except np.linalg.LinAlgError:
+        return math.inf  # singular to working precision: no pairing the test could pass
 
 
 def joint_test(z, zhat, S_pred, R, assoc, confidence) -> bool:
