@@ -91,10 +91,11 @@ def unknown_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> Non
 
 
 def std_triple(name: str, value: Any, *, positive: bool = False) -> tuple[float, float, float]:
-    """Three finite standard deviations (x, y, theta), each >= 0 (> 0 with ``positive``)."""
+    """Three finite standard deviations (x, y, theta), each >= 0 (> 0 with ``positive``) and at most
+    1e6, the bound of the filter's inputs (a larger one overflows once squared into a covariance)."""
     if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or len(value) != 3:
         raise ValueError(f"{name}={value!r} must be a tuple of 3 standard deviations (x, y, theta)")
-    return tuple(number(f"{name}[{i}]", v, 0.0, low_open=positive) for i, v in enumerate(value))
+    return tuple(number(f"{name}[{i}]", v, 0.0, 1e6, low_open=positive) for i, v in enumerate(value))
 
 
 def component(name: str, value: Any, cls: type) -> Any:

@@ -38,6 +38,7 @@ from test_slam_synth import SynthWorld, run_loop
     ({"memory": 80}, "MemoryConfig"),
     ({"relocaton": {}}, "relocaton"),
     ({"initial_pose_std": (0.1, -0.1, 0.0)}, "initial_pose_std[1]"),
+    ({"initial_pose_std": (1e200, 0.0, 0.0)}, "initial_pose_std[0]"),  # squared, it would overflow
     ({1: 2, "a": 3}, "unknown slam_config setting 'a', 1"),
 ])
 def test_config_rejects_bad_values_naming_the_field(settings, needle):
