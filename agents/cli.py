@@ -282,10 +282,7 @@ def replay(args: argparse.Namespace) -> int:
     try:
         trace = SLAMTrace.load(args.trace)
         settings = dict(trace.config or {})
-        try:
-            FeatureSLAMConfig.from_dict(settings)
-        except ValueError as exc:
-            raise ValueError(f"{args.trace}: its recorded SLAM settings: {exc}") from None
+        recorded = dict(settings)
         if args.slam_config:
             text, source = args.slam_config, "--slam-config"
             if os.path.isfile(text):
@@ -304,7 +301,15 @@ def replay(args: argparse.Namespace) -> int:
             settings = overlay_settings(settings, given)
         if args.association:
             settings["association"] = args.association
-        config = FeatureSLAMConfig.from_dict(settings)
+        try:
+            config = FeatureSLAMConfig.from_dict(settings)
+        except ValueError as exc:
+            try:
+                FeatureSLAMConfig.from_dict(recorded)
+            except ValueError:
+                # the trace's own settings are bad (an override may also be): say whose
+                raise ValueError(f"{args.trace}: its recorded SLAM settings: {exc}") from None
+            raise
         try:
             result = run_replay(trace, config, seed=args.seed)
         except ValueError as exc:

@@ -56,10 +56,9 @@ from slam_gym.ground_truth import FeatureTruth
 from slam_gym.validation import plain
 
 # What a damaged or foreign zip raises while it is read: an encrypted member (RuntimeError), a
-# compression method zipfile lacks (NotImplementedError), an .npy header cut short
+# compression method zipfile lacks (NotImplementedError, a RuntimeError), an .npy header cut short
 # (tokenize.TokenError), besides the usual I/O and format errors.
-_UNREADABLE = (OSError, zipfile.BadZipFile, EOFError, zlib.error, RuntimeError, NotImplementedError,
-               tokenize.TokenError)
+_UNREADABLE = (OSError, zipfile.BadZipFile, EOFError, zlib.error, RuntimeError, tokenize.TokenError)
 
 FORMAT = "slam_gym.slam_trace/1"
 _REQUIRED = ("format", "meta", "u", "Q", "bumped", "scan_offsets", "z", "attrs", "contact_offsets", "contacts")
@@ -155,14 +154,18 @@ class SLAMTrace:
             raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
         try:
             # not blocking: a named pipe opened for reading would wait for a writer
-            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+                         | getattr(os, "O_NOCTTY", 0))
         except OSError as exc:
             raise ValueError(f"{path}: cannot be read as a .npz file ({exc})") from None
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            # a device or a pipe: a zip's directory is looked for at its end, which may never come
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                # a device or a pipe: a zip's directory is looked for at its end, which may never come
+                raise ValueError(f"{path}: not a regular file, so not a .npz file")
+            fh = os.fdopen(fd, "rb")
+        except BaseException:
             os.close(fd)
-            raise ValueError(f"{path}: not a regular file, so not a .npz file")
-        fh = os.fdopen(fd, "rb")
+            raise
         # One open file for the checks and the arrays: a file swapped in between is never read.
         with fh:
             try:
@@ -345,7 +348,7 @@ def _stack(blocks: list) -> np.ndarray:
 
 def _meta_array(meta: dict, key: str) -> np.ndarray:
     """``meta[key]`` as a float array; ``ValueError`` naming it when it holds no numbers (a dict, a
-    string, an int beyond the float range)."""
+    word, an int beyond the float range)."""
     try:
         return np.asarray(meta.get(key), float)
     except (TypeError, ValueError, OverflowError) as exc:

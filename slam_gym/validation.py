@@ -46,7 +46,7 @@ def number(
     if bad_low or bad_high:
         lo = "(" if low_open else "["
         hi = ")" if high_open else "]"
-        raise ValueError(f"{name}={value!r} must lie in {lo}{low}, {high}{hi}")
+        raise ValueError(f"{name}={_shown(value)} must lie in {lo}{low}, {high}{hi}")
     return float(value)
 
 
@@ -59,17 +59,22 @@ def _finite(value) -> bool:
 
 
 def _shown(value) -> str:
-    """``repr(value)``, cut short (an int of thousands of digits)."""
-    text = repr(value)
-    return text if len(text) <= 40 else text[:20] + "..." + text[-10:]
+    """``repr(value)``, or the size of an int too long to show (beyond 4300 digits Python refuses
+    to write it out)."""
+    if isinstance(value, Integral) and not isinstance(value, _BOOLS) and abs(int(value)) >= 10**30:
+        return f"<an int of {int(value).bit_length()} bits>"
+    return repr(value)
 
 
 def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
-    """An int (Python's or numpy's) in [low, high]; booleans are rejected."""
+    """An int (Python's or numpy's) in [low, high], and a 64-bit one (numpy's arrays hold no
+    other); booleans are rejected."""
     if isinstance(value, _BOOLS) or not isinstance(value, (Integral, np.integer)):
-        raise ValueError(f"{name}={value!r} must be an integer")
+        raise ValueError(f"{name}={_shown(value)} must be an integer")
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ValueError(f"{name}={value!r} must lie in [{low}, {high}]")
+        raise ValueError(f"{name}={_shown(value)} must lie in [{low}, {high}]")
+    if not -(2**63) <= int(value) < 2**63:
+        raise ValueError(f"{name}={_shown(value)} must be a 64-bit integer")
     return int(value)
 
 
@@ -92,7 +97,8 @@ def unknown_keys(kind: str, given: Iterable[str], allowed: Iterable[str]) -> Non
 
 def std_triple(name: str, value: Any, *, positive: bool = False) -> tuple[float, float, float]:
     """Three finite standard deviations (x, y, theta), each >= 0 (> 0 with ``positive``) and at most
-    1e6, the bound of the filter's inputs (a larger one overflows once squared into a covariance)."""
+    1e6 (m or rad): beyond any start or relocation uncertainty, and far from the 1e154 whose
+    square overflows a covariance."""
     if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or len(value) != 3:
         raise ValueError(f"{name}={value!r} must be a tuple of 3 standard deviations (x, y, theta)")
     return tuple(number(f"{name}[{i}]", v, 0.0, 1e6, low_open=positive) for i, v in enumerate(value))

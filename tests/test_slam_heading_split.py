@@ -98,11 +98,25 @@ def test_the_collapse_weighs_every_component_the_hypothesis_fits():
     def associate(comp):
         return np.array([0, 1] if abs(comp.x[2] - chosen) < 1e-9 else [-1, -1], dtype=np.intp)
 
-    split = split_heading(ekf, 0.1, 0.9, -30.0, associate, lambda comp, assoc: -0.5 * ((comp.x[2] - 0.3) / 0.3) ** 2)
+    def density(comp, assoc):
+        return -0.5 * ((comp.x[2] - 0.3) / 0.3) ** 2
+
+    split = split_heading(ekf, 0.1, 0.9, -30.0, associate, density)
     assert split.dominant and split.assoc.tolist() == [0, 1]
     post_var = 1.0 / (1.0 / 0.8**2 + 1.0 / 0.3**2)
     assert split.x[2] == pytest.approx(0.3 * post_var / 0.3**2, abs=0.02)
     assert math.sqrt(post_var) < math.sqrt(split.P[2, 2]) < math.sqrt(post_var + 0.1**2) + 0.01
+    # the detection term weighs the components too: here as a second reading N(-0.4, 0.3^2)
+    detected = split_heading(ekf, 0.1, 0.9, -30.0, associate, density,
+                             lambda comp, assoc: -0.5 * ((comp.x[2] + 0.4) / 0.3) ** 2)
+    post_var = 1.0 / (1.0 / 0.8**2 + 2.0 / 0.3**2)
+    assert detected.x[2] == pytest.approx((0.3 - 0.4) * post_var / 0.3**2, abs=0.02)
+    assert math.sqrt(post_var) < math.sqrt(detected.P[2, 2]) < math.sqrt(post_var + 0.1**2) + 0.01
+    # a density that cannot be formed at a far component leaves that one out
+    far = ekf.x[2] + gain[2] * offsets[0]
+    holed = split_heading(ekf, 0.1, 0.9, -30.0, associate,
+                          lambda comp, assoc: math.nan if abs(comp.x[2] - far) < 1e-9 else density(comp, assoc))
+    assert np.isfinite(holed.x).all() and holed.x[2] == pytest.approx(split.x[2], abs=1e-6)
 
 
 def _scan(pose, features, rng):

@@ -157,6 +157,8 @@ def test_pipes_devices_and_zips_zipfile_cannot_read_are_refused_naming_the_file(
     compression zipfile lacks, an .npy header cut short and a start pose no float holds."""
     trace, _, _ = _record(tmp_path)
     good = os.path.join(str(tmp_path), "episode-0000.npz")
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no named pipes on this platform")
     outcome = []
     pipe = str(tmp_path / "pipe.npz")
     os.mkfifo(pipe)

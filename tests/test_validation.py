@@ -39,6 +39,8 @@ from slam_gym.envs import ScoutSLAMEnv
         ({"report_timing": "yes"}, ["report_timing"]),
         ({"encoder_noise_deg_s": 10**400}, ["encoder_noise_deg_s", "finite"]),  # an int no float holds
         ({"slam_config": {"sensor": {"max_range": 10**400}}}, ["sensor.max_range", "finite"]),
+        ({"slam_config": {"memory": {"limit": 10**400}}}, ["memory.limit", "64-bit"]),  # numpy holds none
+        ({"slam_config": {"gates": {"max_nodes": 10**5000}}}, ["gates.max_nodes", "bits"]),  # no repr
     ],
 )
 def test_bad_keywords_name_the_setting_and_what_is_allowed(kwargs, names):

@@ -36,8 +36,8 @@ Choices the papers leave open, written down here:
 - A heading too uncertain for one linearisation (a long blind stretch in wall contact, the
   heading SD past ``GateConfig.split_heading_sd``): the scan is first associated at a Gaussian
   sum of the prior along the heading (``heading_split.py``); the dominant hypothesis with two or
-  more pairings collapses the prior to its own heading range for the ordinary association
-  and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
+  more pairings collapses the prior to its posterior over the components for the ordinary
+  association and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
   lone sighting never does) is held back (no update, no new features), and one whose most
   likely hypothesis pairs nothing maps what it sees but pairs nothing (a pairing the ordinary
   association finds at the mean rests on a gate as wide as the heading SD; its observations

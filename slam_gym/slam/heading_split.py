@@ -102,10 +102,12 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
 
     ``associate(component)``: the scan's pairing (m,) (-1 unpaired) at a component (a
     ``FeatureEKF`` with the component's state); ``log_likelihood(component, assoc)``: the log
-    Gaussian density of its pairings (asked only of a pairing with some). Each unpaired
-    observation adds ``log_clutter_density`` (per unit of the observation space).
-    ``log_detection(component, assoc)``, if given, adds the log probability of which expected
-    features the pairing found and missed. ``ekf`` is not changed."""
+    Gaussian density of its pairings (asked only of a pairing with some, and of the dominant
+    hypothesis at every component: a value that is not finite leaves that component out of the
+    collapse, and none finite leaves the split not dominant). Each unpaired observation adds
+    ``log_clutter_density`` (per unit of the observation space). ``log_detection(component,
+    assoc)``, if given, adds the log probability of which expected features the pairing found
+    and missed. ``ekf`` is not changed."""
     offsets, log_w, gain, Pc = heading_components(ekf, component_sd)
     hypotheses, scores = [], np.empty(len(offsets))
     for k, d in enumerate(offsets):
@@ -126,11 +128,17 @@ def split_heading(ekf: FeatureEKF, component_sd: float, dominance: float, log_cl
         return HeadingSplit(assoc, None, None)
     # The hypothesis' posterior over all the components, whether or not a component's own
     # association chose it (module docstring); its clutter term, the same at each, cancels.
-    # The components are built again rather than kept: each holds a copy of P.
+    # The components are built again rather than kept: with the invariant filter each holds a
+    # copy of P.
     fit = np.empty(len(offsets))
     for k, d in enumerate(offsets):
         comp = ekf.moved(gain * d, Pc)
-        fit[k] = log_w[k] + log_likelihood(comp, assoc) + (log_detection(comp, assoc) if log_detection else 0.0)
+        fit[k] = log_w[k] + log_likelihood(comp, assoc)
+        if log_detection is not None:
+            fit[k] += log_detection(comp, assoc)
+    fit[~np.isfinite(fit)] = -np.inf  # a density that could not be formed there
+    if not np.isfinite(fit).any():
+        return HeadingSplit(assoc, None, None)
     w = np.exp(fit - fit.max())
     w /= w.sum()
     mean_d = float(w @ offsets)
