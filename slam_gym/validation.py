@@ -66,20 +66,21 @@ def _shown(value) -> str:
     return repr(value)
 
 
-def integer(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
+def integer(name: str, value: Any, low: int | None = None, high: int | None = None, *,
+            any_size: bool = False) -> int:
     """An int (Python's or numpy's) in [low, high], and a 64-bit one (numpy's arrays hold no
-    other); booleans are rejected."""
+    other) unless ``any_size`` (a seed); booleans are rejected."""
     if isinstance(value, _BOOLS) or not isinstance(value, (Integral, np.integer)):
         raise ValueError(f"{name}={_shown(value)} must be an integer")
     if (low is not None and value < low) or (high is not None and value > high):
         raise ValueError(f"{name}={_shown(value)} must lie in [{low}, {high}]")
-    if not -(2**63) <= int(value) < 2**63:
+    if not any_size and not -(2**63) <= int(value) < 2**63:
         raise ValueError(f"{name}={_shown(value)} must be a 64-bit integer")
     return int(value)
 
 
-def optional_integer(name: str, value: Any, low: int | None = None) -> int | None:
-    return None if value is None else integer(name, value, low)
+def optional_integer(name: str, value: Any, low: int | None = None, *, any_size: bool = False) -> int | None:
+    return None if value is None else integer(name, value, low, any_size=any_size)
 
 
 def flag(name: str, value: Any) -> bool:

@@ -50,7 +50,7 @@ class WorldConfig:
             raise ValueError(
                 f"layout={self.layout!r} is neither 'office', 'random' nor an existing layout file"
             )
-        check.optional_integer("layout_seed", self.layout_seed, 0)
+        check.optional_integer("layout_seed", self.layout_seed, 0, any_size=True)
         check.number("marker_spacing", self.marker_spacing, 0.2, 20.0)
         check.number("wall_thickness", self.wall_thickness, 0.005, 0.5)
 
