@@ -53,7 +53,7 @@ import numpy as np
 from slam_gym import metrics
 from slam_gym.atomic_file import write_atomically
 from slam_gym.ground_truth import FeatureTruth
-from slam_gym.validation import plain
+from slam_gym.validation import integer, plain
 
 # What a damaged or foreign zip raises while it is read: an encrypted member (RuntimeError), a
 # compression method zipfile lacks (NotImplementedError, a RuntimeError), an .npy header cut short
@@ -395,9 +395,35 @@ class ReplayResult:
         return np.array([np.count_nonzero(w) for w in self.paired_wrong], dtype=np.intp)
 
 
+def _check_truth(trace: SLAMTrace) -> None:
+    """The ground truth of an in-memory trace as ``load`` checks a file's: ``true_features`` (N, 2)
+    finite, each step's ``true_ids`` one per observation in [-1, N) and ``true_pose`` three finite
+    numbers; else ``ValueError`` naming the step and the field."""
+    from slam_gym.slam.inputs import checked_ids
+
+    features = None
+    if trace.true_features is not None:
+        features = np.asarray(trace.true_features, dtype=float)
+        if features.ndim != 2 or features.shape[1] != 2 or not np.isfinite(features).all():
+            raise ValueError(f"true_features must be finite (N, 2) positions, got shape {features.shape}")
+    for k, s in enumerate(trace.steps):
+        try:
+            ids = checked_ids("true_ids", s.true_ids, len(np.asarray(s.z).reshape(-1, 2)))
+            if features is not None and len(ids) and ids.max() >= len(features):
+                raise ValueError(f"true_ids name feature {int(ids.max())}, beyond the {len(features)} true_features")
+            pose = np.asarray(s.true_pose, dtype=float)
+            if pose.shape != (3,) or not np.isfinite(pose).all():
+                raise ValueError(f"true_pose must be 3 finite numbers, got shape {pose.shape}")
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"trace step {k}: {exc}") from None
+
+
 def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResult:
     """Run ``FeatureSLAM`` over ``trace``: with its recorded configuration and seed unless
-    ``config`` (a ``FeatureSLAMConfig`` or a nested dict) or ``seed`` is given.
+    ``config`` (a ``FeatureSLAMConfig`` or a nested dict) or ``seed`` is given. A config of
+    another type (``TypeError``), a seed that is no non-negative integer, and ground truth that
+    ``load`` would refuse in a file (ids beyond ``true_features``, a pose not of three finite
+    numbers; ``ValueError`` naming the step) are refused before the filter runs.
 
     ``summary``: ``steps``, ``n_features`` (confirmed, at the end), ``lost_steps`` and ``losses`` (steps the
     filter believed itself lost, and how many times it lost track), ``relocations``, ``ms_per_step``,
@@ -417,6 +443,12 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         config = FeatureSLAMConfig.from_dict(trace.config) if trace.config is not None else FeatureSLAMConfig()
     elif isinstance(config, dict):
         config = FeatureSLAMConfig.from_dict(config)
+    elif not isinstance(config, FeatureSLAMConfig):
+        raise TypeError(f"config must be a FeatureSLAMConfig, a dict of its fields or None, got {type(config).__name__}")
+    if seed is not None:
+        seed = integer("seed", seed, 0, any_size=True)
+    if trace.has_truth:
+        _check_truth(trace)
     known = config.association == "known"
     if known and any(s.true_ids is None for s in trace.steps):
         raise ValueError("association='known' needs the trace's true_ids")

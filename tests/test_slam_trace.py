@@ -151,6 +151,34 @@ def test_non_finite_values_pickles_and_non_zip_files_are_refused(tmp_path):
         SLAMTrace.load(str(tmp_path / "missing.npz"))
 
 
+def test_replay_of_a_trace_built_in_memory_checks_its_ground_truth_and_arguments(tmp_path):
+    """A trace a researcher builds from a log of their own gets the checks a file gets: ids beyond
+    the true features, a pose of two numbers or a NaN feature name the step or the field, as do a
+    config of another type and a seed that is no non-negative integer (unchecked, they would
+    crash in the metrics with an IndexError or a cKDTree error)."""
+    trace, _, _ = _record(tmp_path)
+    good = trace.steps[3]
+    beyond = np.array(good.true_ids)
+    beyond[0] = len(trace.true_features)
+    for change, needle in (({"true_ids": beyond}, "trace step 3: true_ids name feature"),
+                           ({"true_pose": np.zeros(2)}, "trace step 3: true_pose must be 3 finite numbers"),
+                           ({"true_ids": np.array(good.true_ids)[:-1]}, "trace step 3: true_ids must have one id")):
+        trace.steps[3] = SLAMInput(**{**good.__dict__, **change})
+        with pytest.raises(ValueError, match=needle):
+            replay(trace)
+    trace.steps[3] = good
+    features = trace.true_features
+    trace.true_features = np.where(np.arange(len(features))[:, None] == 0, np.nan, features)
+    with pytest.raises(ValueError, match="true_features must be finite"):
+        replay(trace)
+    trace.true_features = features
+    with pytest.raises(TypeError, match="config must be a FeatureSLAMConfig"):
+        replay(trace, config="nn")
+    for seed in ("x", -1, 1.5):
+        with pytest.raises(ValueError, match="seed"):
+            replay(trace, seed=seed)
+
+
 def test_pipes_devices_and_zips_zipfile_cannot_read_are_refused_naming_the_file(tmp_path):
     """A named pipe (opening it would wait for a writer) and a device (the zip directory is looked
     for at an end that never comes) are refused at once; so are an encrypted member, one of a
