@@ -95,6 +95,22 @@ def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, 
     slam.step(np.zeros(3), np.eye(3) * 1e-4, np.zeros((0, 2)), np.zeros(0), np.eye(2) * 1e-4)  # an empty scan
 
 
+def test_a_bumped_step_whose_widened_noise_passes_the_bound_is_refused_before_the_filter_changes():
+    """With the bumper pressed the motion noise grows with the step's travel; a step of 1e6 m
+    (within the bound of ``u``) widens it past the bound of ``Q``, which is refused naming ``u``
+    before the filter moves (unchecked, such a step can leave the update's innovation covariance
+    not positive definite to rounding)."""
+    slam = FeatureSLAM(FeatureSLAMConfig(association="known"), np.random.default_rng(0))
+    z, ids, R = np.array([[1.0, 0.0], [1.5, 0.4]]), np.array([0, 1]), np.eye(2) * 1e-8
+    slam.step(np.zeros(3), np.eye(3) * 1e-4, z, None, R, known_ids=ids)
+    before = (slam.t, slam.ekf.x.copy(), slam.ekf.P.copy())
+    with pytest.raises(ValueError, match="u: the bumper model widens Q beyond 1e\\+06"):
+        slam.step(np.array([1e6, 0.0, 0.0]), np.eye(3) * 1e-4, z, None, R, known_ids=ids, bumped=True)
+    assert slam.t == before[0] and np.array_equal(slam.ekf.x, before[1]) and np.array_equal(slam.ekf.P, before[2])
+    slam.step(np.array([0.01, 0.0, 0.0]), np.eye(3) * 1e-4, z, None, R, known_ids=ids, bumped=True)  # a short one
+    assert slam.t == before[0] + 1
+
+
 def test_inputs_a_log_may_hold_are_taken_as_they_are_meant():
     """A range just below zero (noise on a landmark beside the sensor), a bumper read as 0.0 / 1.0
     or a 0-d array, ids as integral floats, a float32 covariance a little asymmetric, and a

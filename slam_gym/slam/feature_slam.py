@@ -239,25 +239,29 @@ class FeatureSLAM:
             directions (then ``bumped`` alone widens the motion noise).
 
         Returns the ``StepReport``. Wrong shapes, values that are not finite or beyond 1e6, a ``Q``
-        that is not symmetric positive semi-definite and ranges more than 5 range SDs below zero
-        raise ``ValueError`` naming the argument (a ``bumped`` that is no bool, 0 or 1:
-        ``TypeError``), before the filter changes."""
+        that is not symmetric positive semi-definite, ranges more than 5 range SDs below zero and
+        a bumped step whose widened ``Q`` (``SlipConfig.bump_share``) passes 1e6 raise
+        ``ValueError`` naming the argument (a ``bumped`` that is no bool, 0 or 1: ``TypeError``),
+        before the filter changes."""
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
         bumped = checked_flag("bumped", bumped)
         given = (u, Q, R, bumped, contacts)  # what the map built while lost is given (``_step_submap``)
-        R = self.noise.scaled(R)
-        self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
-        self.t += 1
-        self._scan_size += (len(z) - self._scan_size) / min(self.t, _SCAN_SIZE_MEMORY)
-        self._merged = 0
         if c.slip.bump_share is not None:
             if contacts is not None and (len(contacts) or len(self._contacts)):
                 u, Q = contact_increment(u, Q, self._contacts, contacts, c.slip.bump_share, c.slip.bump_lever,
                                          c.slip.bump_turn_share)
             elif bumped:
                 Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
+            if not np.abs(Q).max() <= MAX_MAGNITUDE:
+                # a step so long that the share of it the walls may have stopped is beyond the bound
+                raise ValueError(f"u: the bumper model widens Q beyond {MAX_MAGNITUDE:g} for this step's travel")
+        R = self.noise.scaled(R)
+        self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
+        self.t += 1
+        self._scan_size += (len(z) - self._scan_size) / min(self.t, _SCAN_SIZE_MEMORY)
+        self._merged = 0
         self._contacts = contacts if contacts is not None else _NO_CONTACT
         if self.slip is not None:
             Q = self.slip.inflate(u, Q)
