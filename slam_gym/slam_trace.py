@@ -395,10 +395,11 @@ class ReplayResult:
         return np.array([np.count_nonzero(w) for w in self.paired_wrong], dtype=np.intp)
 
 
-def _check_truth(trace: SLAMTrace) -> None:
-    """The ground truth of an in-memory trace as ``load`` checks a file's: ``true_features`` (N, 2)
-    finite, each step's ``true_ids`` one per observation in [-1, N) and ``true_pose`` three finite
-    numbers; else ``ValueError`` naming the step and the field."""
+def _checked_truth(trace: SLAMTrace) -> tuple[list, list, np.ndarray | None]:
+    """The ground truth of an in-memory trace, checked as ``load`` checks a file's and in the
+    arrays the metrics take: each step's ``true_ids`` (int64, one per observation, in [-1, N)),
+    ``true_pose`` (3 finite floats) and ``true_features`` ((N, 2) finite floats, or None); else
+    ``ValueError`` naming the step and the field. Ids may come as integral floats or a list."""
     from slam_gym.slam.inputs import checked_ids
 
     features = None
@@ -406,9 +407,11 @@ def _check_truth(trace: SLAMTrace) -> None:
         features = np.asarray(trace.true_features, dtype=float)
         if features.ndim != 2 or features.shape[1] != 2 or not np.isfinite(features).all():
             raise ValueError(f"true_features must be finite (N, 2) positions, got shape {features.shape}")
+    ids_per_step, poses = [], []
     for k, s in enumerate(trace.steps):
         try:
-            ids = checked_ids("true_ids", s.true_ids, len(np.asarray(s.z).reshape(-1, 2)))
+            m = np.asarray(s.z).shape[0] if np.size(s.z) else 0
+            ids = checked_ids("true_ids", s.true_ids, m)
             if features is not None and len(ids) and ids.max() >= len(features):
                 raise ValueError(f"true_ids name feature {int(ids.max())}, beyond the {len(features)} true_features")
             pose = np.asarray(s.true_pose, dtype=float)
@@ -416,6 +419,9 @@ def _check_truth(trace: SLAMTrace) -> None:
                 raise ValueError(f"true_pose must be 3 finite numbers, got shape {pose.shape}")
         except (TypeError, ValueError) as exc:
             raise ValueError(f"trace step {k}: {exc}") from None
+        ids_per_step.append(ids)
+        poses.append(pose)
+    return ids_per_step, poses, features
 
 
 def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResult:
@@ -447,15 +453,14 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         raise TypeError(f"config must be a FeatureSLAMConfig, a dict of its fields or None, got {type(config).__name__}")
     if seed is not None:
         seed = integer("seed", seed, 0, any_size=True)
-    if trace.has_truth:
-        _check_truth(trace)
+    true_ids, true_poses, true_features = _checked_truth(trace) if trace.has_truth else (None, None, None)
     known = config.association == "known"
     if known and any(s.true_ids is None for s in trace.steps):
         raise ValueError("association='known' needs the trace's true_ids")
     rng = np.random.default_rng(trace.seed if seed is None else seed)
     slam = FeatureSLAM(config, rng)
     slam.reset(trace.start_pose)
-    truth = FeatureTruth(trace.true_features) if trace.has_truth else None
+    truth = FeatureTruth(true_features) if trace.has_truth else None
     poses, covariances, nees, nees_invariant, errors, lost, relocalized = [], [], [], [], [], [], []
     paired_handles, paired_wrong, created = [], [], np.zeros(len(trace.steps), np.intp)
     lost_steps = losses = relocations = 0
@@ -478,12 +483,12 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         paired_handles.append(report.observation_handles[report.associations >= 0])
         created[k] = slam.table.next_handle
         paired_wrong.append(np.zeros(len(paired_handles[-1]), bool) if truth is None
-                            else truth.observe_pairings(report, s.true_ids))
+                            else truth.observe_pairings(report, true_ids[k]))
         if truth is not None:
-            err = metrics.pose_error(report.pose, s.true_pose)
+            err = metrics.pose_error(report.pose, true_poses[k])
             errors.append(math.hypot(err[0], err[1]))
             nees.append(metrics.nees(err, report.pose_cov))
-            nees_invariant.append(metrics.invariant_nees(report.pose, s.true_pose, report.pose_cov))
+            nees_invariant.append(metrics.invariant_nees(report.pose, true_poses[k], report.pose_cov))
     elapsed = time.perf_counter() - start
     summary = {"steps": len(trace.steps), "n_features": int(report.feature_confirmed.sum()) if trace.steps else 0,
                "lost_steps": int(lost_steps), "losses": int(losses), "relocations": int(relocations),
@@ -501,8 +506,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
                        invariant_nees_p90=float(np.percentile(nees_invariant, 90)),
                        wrong_pairings_percent=100.0 * sum(int(np.count_nonzero(w)) for w in paired_wrong)
                        / max(sum(len(h) for h in paired_handles), 1))
-        if trace.true_features is not None:
-            view = truth.map_view(report, trace.true_features)
+        if true_features is not None:
+            view = truth.map_view(report, true_features)
             summary.update(map_error=metrics.map_rmse(view.positions, view.true_positions),
                            n_duplicate_features=metrics.n_duplicates(view.true_ids))
     return ReplayResult(np.array(poses).reshape(-1, 3), np.array(covariances).reshape(-1, 3, 3), summary,

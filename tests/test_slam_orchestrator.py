@@ -39,6 +39,7 @@ from test_slam_synth import SynthWorld, run_loop
     ({"relocaton": {}}, "relocaton"),
     ({"initial_pose_std": (0.1, -0.1, 0.0)}, "initial_pose_std[1]"),
     ({"initial_pose_std": (1e200, 0.0, 0.0)}, "initial_pose_std[0]"),  # squared, it would overflow
+    ({"slip": {"bump_share": 1e5}}, "slip.bump_share"),  # an SD 1e5 times the step
     ({1: 2, "a": 3}, "unknown slam_config setting 'a', 1"),
 ])
 def test_config_rejects_bad_values_naming_the_field(settings, needle):
@@ -98,13 +99,13 @@ def test_bad_step_inputs_are_value_errors_that_leave_the_filter_as_it_was(name, 
 def test_a_bumped_step_whose_widened_noise_passes_the_bound_is_refused_before_the_filter_changes():
     """With the bumper pressed the motion noise grows with the step's travel; a step of 1e6 m
     (within the bound of ``u``) widens it past the bound of ``Q``, which is refused naming ``u``
-    before the filter moves (unchecked, such a step can leave the update's innovation covariance
+    and ``Q`` before the filter moves (unchecked, such a step can leave the update's innovation covariance
     not positive definite to rounding)."""
     slam = FeatureSLAM(FeatureSLAMConfig(association="known"), np.random.default_rng(0))
     z, ids, R = np.array([[1.0, 0.0], [1.5, 0.4]]), np.array([0, 1]), np.eye(2) * 1e-8
     slam.step(np.zeros(3), np.eye(3) * 1e-4, z, None, R, known_ids=ids)
     before = (slam.t, slam.ekf.x.copy(), slam.ekf.P.copy())
-    with pytest.raises(ValueError, match="u: the bumper model widens Q beyond 1e\\+06"):
+    with pytest.raises(ValueError, match="u, Q: the bumper model .* widens Q beyond 1e\\+06"):
         slam.step(np.array([1e6, 0.0, 0.0]), np.eye(3) * 1e-4, z, None, R, known_ids=ids, bumped=True)
     assert slam.t == before[0] and np.array_equal(slam.ekf.x, before[1]) and np.array_equal(slam.ekf.P, before[2])
     slam.step(np.array([0.01, 0.0, 0.0]), np.eye(3) * 1e-4, z, None, R, known_ids=ids, bumped=True)  # a short one

@@ -177,6 +177,17 @@ def test_replay_of_a_trace_built_in_memory_checks_its_ground_truth_and_arguments
     for seed in ("x", -1, 1.5):
         with pytest.raises(ValueError, match="seed"):
             replay(trace, seed=seed)
+    # what a log of one's own may hold is taken as meant: ids as integral floats or a list, an empty
+    # scan with an empty list of ids, a seed of any size
+    strict = SLAMTrace(**{**trace.__dict__, "steps": list(trace.steps)})
+    blind = {"z": np.zeros((0, 2)), "attrs": np.zeros((0, 2)), "R": None, "true_ids": np.zeros(0, np.int64)}
+    strict.steps[5] = SLAMInput(**{**trace.steps[5].__dict__, **blind})
+    loose = SLAMTrace(**{**strict.__dict__, "steps": list(strict.steps)})
+    loose.steps[3] = SLAMInput(**{**good.__dict__, "true_ids": [float(i) for i in good.true_ids]})
+    loose.steps[5] = SLAMInput(**{**strict.steps[5].__dict__, "z": np.zeros(0), "true_ids": []})
+    expected = replay(strict).summary
+    assert replay(loose).summary["map_error"] == expected["map_error"] and "map_error" in expected
+    assert replay(trace, seed=2**70).summary["steps"] == replay(trace, seed=np.uint64(2**64 - 1)).summary["steps"]
 
 
 def test_pipes_devices_and_zips_zipfile_cannot_read_are_refused_naming_the_file(tmp_path):

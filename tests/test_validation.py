@@ -154,3 +154,14 @@ def test_the_environment_before_reset_asks_for_a_reset(use):
     assert env.world is None and env.coverage is None and env.trace.true_path == []
     with pytest.raises(gym.error.ResetNeeded, match="reset"):
         use(env)
+
+
+def test_a_layout_seed_may_be_an_int_of_any_size():
+    """Seeds are not stored in numpy arrays: a 70-bit layout seed builds its building (integer
+    settings beyond 64 bits are refused)."""
+    env = ScoutSLAMEnv(layout="random", layout_seed=2**70)
+    env.reset(seed=0)
+    other = ScoutSLAMEnv(layout="random", layout_seed=2**70 + 1)
+    other.reset(seed=0)
+    walls, other_walls = np.asarray(env.world.layout.walls), np.asarray(other.world.layout.walls)
+    assert walls.shape != other_walls.shape or not np.array_equal(walls, other_walls)

@@ -494,7 +494,8 @@ class SlipConfig:
         only the ``bumped`` flag, translation SD bump_share * (travel + bump_lever * |turn|) and
         heading SD bump_turn_share * |turn| (``slip.bumped_covariance``). None: the bumper is
         ignored.
-    bump_lever : lever (m, the footprint's radius) of a turn against a wall.
+    bump_lever : lever (m, the footprint's radius) of a turn against a wall. The two shares and
+        the lever are at most 10 (an SD ten times the step is no model of a wall).
     bump_turn_share : the heading's share of the bumper model; None: ``bump_share``. The default
         0.1 fits the simulated Scout, whose solver backs the body off a wall rather than stop its
         turn: in contact its odometry's heading error is about the encoders' own (mean squared
@@ -523,10 +524,10 @@ class SlipConfig:
         number("slip.min_travel", self.min_travel, 0.0, low_open=True)
         number("slip.dead_zone", self.dead_zone, 0.0, 1.0, high_open=True)
         if self.bump_share is not None:
-            number("slip.bump_share", self.bump_share, 0.0, low_open=True)
-        number("slip.bump_lever", self.bump_lever, 0.0)
+            number("slip.bump_share", self.bump_share, 0.0, 10.0, low_open=True)
+        number("slip.bump_lever", self.bump_lever, 0.0, 10.0)
         if self.bump_turn_share is not None:
-            number("slip.bump_turn_share", self.bump_turn_share, 0.0)
+            number("slip.bump_turn_share", self.bump_turn_share, 0.0, 10.0)
 
 
 @dataclass(frozen=True)

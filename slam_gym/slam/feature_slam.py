@@ -240,7 +240,8 @@ class FeatureSLAM:
 
         Returns the ``StepReport``. Wrong shapes, values that are not finite or beyond 1e6, a ``Q``
         that is not symmetric positive semi-definite, ranges more than 5 range SDs below zero and
-        a bumped step whose widened ``Q`` (``SlipConfig.bump_share``) passes 1e6 raise
+        a step in contact (bumped, or with contacts) whose widened ``Q`` (``SlipConfig.bump_share``;
+        at the default, a step of about 1 km) passes 1e6 raise
         ``ValueError`` naming the argument (a ``bumped`` that is no bool, 0 or 1: ``TypeError``),
         before the filter changes."""
         c = self.config
@@ -256,7 +257,8 @@ class FeatureSLAM:
                 Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
             if not np.abs(Q).max() <= MAX_MAGNITUDE:
                 # a step so long that the share of it the walls may have stopped is beyond the bound
-                raise ValueError(f"u: the bumper model widens Q beyond {MAX_MAGNITUDE:g} for this step's travel")
+                raise ValueError(f"u, Q: the bumper model (SlipConfig.bump_share) widens Q beyond "
+                                 f"{MAX_MAGNITUDE:g} for this step in contact")
         R = self.noise.scaled(R)
         self._r_scale = self.noise.scale  # the scale of this step's R (the scale may move in _finish)
         self.t += 1
