@@ -453,11 +453,13 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
         raise TypeError(f"config must be a FeatureSLAMConfig, a dict of its fields or None, got {type(config).__name__}")
     if seed is not None:
         seed = integer("seed", seed, 0, any_size=True)
+    elif trace.seed is not None:
+        seed = integer("trace seed", trace.seed, 0, any_size=True)
     true_ids, true_poses, true_features = _checked_truth(trace) if trace.has_truth else (None, None, None)
     known = config.association == "known"
     if known and any(s.true_ids is None for s in trace.steps):
         raise ValueError("association='known' needs the trace's true_ids")
-    rng = np.random.default_rng(trace.seed if seed is None else seed)
+    rng = np.random.default_rng(seed)
     slam = FeatureSLAM(config, rng)
     slam.reset(trace.start_pose)
     truth = FeatureTruth(true_features) if trace.has_truth else None

@@ -40,6 +40,8 @@ from test_slam_synth import SynthWorld, run_loop
     ({"initial_pose_std": (0.1, -0.1, 0.0)}, "initial_pose_std[1]"),
     ({"initial_pose_std": (1e200, 0.0, 0.0)}, "initial_pose_std[0]"),  # squared, it would overflow
     ({"slip": {"bump_share": 1e5}}, "slip.bump_share"),  # an SD 1e5 times the step
+    ({"sensor": {"sigma_bar_length": 1e-170}}, "sensor.sigma_bar_length"),  # squared: 0 / 0
+    ({"sensor": {"sigma_bar_angle": 1e160}}, "sensor.sigma_bar_angle"),  # squared: inf
     ({1: 2, "a": 3}, "unknown slam_config setting 'a', 1"),
 ])
 def test_config_rejects_bad_values_naming_the_field(settings, needle):

@@ -177,6 +177,8 @@ def test_replay_of_a_trace_built_in_memory_checks_its_ground_truth_and_arguments
     for seed in ("x", -1, 1.5):
         with pytest.raises(ValueError, match="seed"):
             replay(trace, seed=seed)
+        with pytest.raises(ValueError, match="trace seed"):
+            replay(SLAMTrace(**{**trace.__dict__, "seed": seed}))
     # what a log of one's own may hold is taken as meant: ids as integral floats or a list, an empty
     # scan with an empty list of ids, a seed of any size
     strict = SLAMTrace(**{**trace.__dict__, "steps": list(trace.steps)})

@@ -38,7 +38,8 @@ class SensorModel:
     Parameters
     ----------
     sigma_bar_angle : SD (rad) of the observed bar angle.
-    sigma_bar_length : SD (m) of the observed bar length.
+    sigma_bar_length : SD (m) of the observed bar length. Both lie in [1e-9, 1e6]: squared, a
+        smaller one underflows the unary test to 0 / 0 and a far larger one overflows.
     bar_min_length : bars shorter than this (m) carry no usable angle (corners): the unary test
         then uses the length alone.
     max_range : sensor range (m); the filter expects to see mapped features within 0.9 of it.
@@ -58,8 +59,8 @@ class SensorModel:
 
     def __post_init__(self) -> None:
         number("sensor.clutter_rate", self.clutter_rate, 0.0)
-        number("sensor.sigma_bar_angle", self.sigma_bar_angle, 0.0, low_open=True)
-        number("sensor.sigma_bar_length", self.sigma_bar_length, 0.0, low_open=True)
+        number("sensor.sigma_bar_angle", self.sigma_bar_angle, 1e-9, 1e6)
+        number("sensor.sigma_bar_length", self.sigma_bar_length, 1e-9, 1e6)
         number("sensor.bar_min_length", self.bar_min_length, 0.0)
         number("sensor.max_range", self.max_range, 0.0, low_open=True)
         number("sensor.fov", self.fov, 0.0, 2.0 * math.pi, low_open=True)
