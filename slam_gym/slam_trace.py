@@ -450,7 +450,8 @@ def replay(trace: SLAMTrace, config=None, seed: int | None = None) -> ReplayResu
     elif isinstance(config, dict):
         config = FeatureSLAMConfig.from_dict(config)
     elif not isinstance(config, FeatureSLAMConfig):
-        raise TypeError(f"config must be a FeatureSLAMConfig, a dict of its fields or None, got {type(config).__name__}")
+        raise TypeError(f"config must be a FeatureSLAMConfig, a dict of its fields or None, "
+                        f"got {type(config).__name__}")
     if seed is not None:
         seed = integer("seed", seed, 0, any_size=True)
     elif trace.seed is not None:

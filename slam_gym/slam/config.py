@@ -105,8 +105,8 @@ class GateConfig:
         or two sightings under a heading that uncertain have a curved posterior that one
         linearisation gets wrong); the dominant pairing hypothesis (``split_dominance`` of the
         posterior weight, with at least two pairings) collapses the prior to its posterior over
-        all the components for the ordinary association; a scan whose most likely hypothesis pairs observations
-        but does not dominate neither updates nor maps (a lone sighting cannot tell the heading
+        all the components for the ordinary association; a scan whose most likely hypothesis
+        pairs observations but does not dominate neither updates nor maps (a lone sighting cannot tell the heading
         from the position along its arc, so a sensor that never sees two mapped features in one
         scan dead-reckons while its heading SD is past this), and one whose most likely
         hypothesis pairs nothing maps what it sees but pairs nothing (its observations that the

@@ -37,12 +37,12 @@ Choices the papers leave open, written down here:
   heading SD past ``GateConfig.split_heading_sd``): the scan is first associated at a Gaussian
   sum of the prior along the heading (``heading_split.py``); the dominant hypothesis with two or
   more pairings collapses the prior to its posterior over the components for the ordinary
-  association and update; a scan whose most likely hypothesis pairs observations but does not dominate (a
-  lone sighting never does) is held back (no update, no new features), and one whose most
-  likely hypothesis pairs nothing maps what it sees but pairs nothing (a pairing the ordinary
-  association finds at the mean rests on a gate as wide as the heading SD; its observations
-  become candidates). A single linearised
-  update there turns a curved posterior into a wrong position with a collapsed covariance.
+  association and update; a scan whose most likely hypothesis pairs observations but does not
+  dominate (a lone sighting never does) is held back (no update, no new features), and one whose
+  most likely hypothesis pairs nothing maps what it sees but pairs nothing (a pairing the
+  ordinary association finds at the mean rests on a gate as wide as the heading SD; its
+  observations become candidates). A single linearised update there turns a curved posterior
+  into a wrong position with a collapsed covariance.
 - Duplicates: two close features the scans show to be one landmark (one observation near both,
   their difference consistent with zero) are merged by conditioning the filter on their being
   one point (``duplicates.py``, ``MergeConfig``); one scan pairing both proves them two.
@@ -240,21 +240,24 @@ class FeatureSLAM:
 
         Returns the ``StepReport``. Wrong shapes, values that are not finite or beyond 1e6, a ``Q``
         that is not symmetric positive semi-definite, ranges more than 5 range SDs below zero and
-        a step in contact (bumped, or with contacts) whose widened ``Q`` (``SlipConfig.bump_share``;
-        at the default, a step of about 1 km) passes 1e6 raise
-        ``ValueError`` naming the argument (a ``bumped`` that is no bool, 0 or 1: ``TypeError``),
-        before the filter changes."""
+        a step in contact (bumped, or with contacts) whose widened ``Q`` passes 1e6
+        (``SlipConfig.bump_share``; at the default, a step of about 1 km) raise ``ValueError``
+        naming the argument (a ``bumped`` that is no bool, 0 or 1: ``TypeError``), before the
+        filter changes."""
         c = self.config
         u, Q, z, attrs, R, known_ids = _checked_inputs(u, Q, z, attrs, R, known_ids, c.association)
         contacts = _checked_contacts(contacts)
         bumped = checked_flag("bumped", bumped)
         given = (u, Q, R, bumped, contacts)  # what the map built while lost is given (``_step_submap``)
+        widened = None
         if c.slip.bump_share is not None:
             if contacts is not None and (len(contacts) or len(self._contacts)):
-                u, Q = contact_increment(u, Q, self._contacts, contacts, c.slip.bump_share, c.slip.bump_lever,
-                                         c.slip.bump_turn_share)
+                widened = contact_increment(u, Q, self._contacts, contacts, c.slip.bump_share, c.slip.bump_lever,
+                                            c.slip.bump_turn_share)
             elif bumped:
-                Q = bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
+                widened = u, bumped_covariance(u, Q, c.slip.bump_share, c.slip.bump_lever, c.slip.bump_turn_share)
+        if widened is not None:
+            u, Q = widened
             if not np.abs(Q).max() <= MAX_MAGNITUDE:
                 # a step so long that the share of it the walls may have stopped is beyond the bound
                 raise ValueError(f"u, Q: the bumper model (SlipConfig.bump_share) widens Q beyond "
